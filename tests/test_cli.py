@@ -1,0 +1,105 @@
+"""The command line: bad input exits 2 with one line naming the field; runs are reproducible."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wbloc.cli import main
+from wbloc.scenario import SCENARIO_DIR
+
+
+def _fails(capsys, argv: list[str], *needles: str) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+@pytest.mark.parametrize("edit,needles", [
+    (("field", "alpah", "0.1"), ("field.alpah", "unknown key", "alpha")),
+    (("field", "alpha", '"fast"'), ("field.alpha", "expected a number")),
+    (("field", "alpha", "-1.0"), ("field.alpha", "must be > 0")),
+    (("run", "trials", "0"), ("run.trials", ">= 1")),
+    (("target", "image", '"missing.png"'), ("target.image", "missing.png")),
+    (("field", "solver", '"magic"'), ("field.solver", "'explicit'", "'dct'")),
+    (("robot", "lengths", "[]"), ("robot", "lengths")),
+    (("control", "weighting", "1"), ("control.weighting", "'local'")),
+])
+def test_bad_scenario_exits_2_naming_the_field(small_scenario, tmp_path, capsys, edit, needles) -> None:
+    path = small_scenario("planar_x", edit)
+    _fails(capsys, ["check", str(path)], *needles)
+    out = tmp_path / "out"
+    _fails(capsys, ["run", str(path), "--out", str(out)], *needles)
+    assert not out.exists()
+
+
+def test_malformed_toml_and_missing_file(tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("kind = 'planar'\n[grid\n")
+    _fails(capsys, ["check", str(bad)], "malformed TOML")
+    _fails(capsys, ["check", str(tmp_path / "nope.toml")], "cannot read")
+
+
+def test_bad_arguments_exit_2(small_scenario, tmp_path, capsys) -> None:
+    path = small_scenario("planar_x")
+    out = tmp_path / "out"
+    _fails(capsys, ["run", str(path), "--out", str(out), "--variant", "bogus"], "--variant", "bogus", "active")
+    _fails(capsys, ["run", str(path), "--out", str(out), "--trials", "0"], "--trials")
+    _fails(capsys, ["run", str(path), "--out", str(out), "--trials", "x"], "--trials")
+    _fails(capsys, ["run", str(path), "--out", str(out), "--workers", "0"], "--workers")
+    assert not out.exists()
+
+
+def test_cli_process_prints_no_traceback(small_scenario) -> None:
+    path = small_scenario("planar_x", ("field", "sigma", "0"))
+    proc = subprocess.run([sys.executable, "-m", "wbloc", "check", str(path)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "field.sigma" in proc.stderr
+
+
+def test_bundled_scenarios_are_valid(capsys) -> None:
+    for path in sorted(SCENARIO_DIR.glob("*.toml")):
+        assert main(["check", str(path)]) == 0, capsys.readouterr().err
+
+
+def test_same_seed_gives_identical_records(small_scenario, tmp_path) -> None:
+    path = small_scenario("planar_x")
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    assert main(["run", str(path), "--out", str(a), "--quiet"]) == 0
+    assert main(["run", str(path), "--out", str(b), "--quiet"]) == 0
+    assert main(["run", str(path), "--out", str(c), "--quiet", "--seed", "1"]) == 0
+    assert (a / "trials.jsonl").read_bytes() == (b / "trials.jsonl").read_bytes()
+    assert (a / "trials.jsonl").read_bytes() != (c / "trials.jsonl").read_bytes()
+
+
+def test_run_writes_records_curves_summary_and_figures(small_scenario, tmp_path, capsys) -> None:
+    path = small_scenario("planar_gmm", steps=12, trials=3)
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--quiet", "--variant", "single", "--variant", "active"]) == 0
+    assert "active" in capsys.readouterr().out
+    records = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert {(r["variant"], r["trial"]) for r in records} == {(v, t) for v in ("single", "active") for t in range(3)}
+    for r in records:
+        assert {"variant", "trial", "seed", "ergodic_final"} <= set(r) and 0 < r["ergodic_final"] <= 1
+    # the same start configuration for every variant of a trial
+    q0 = {(r["trial"], r["variant"]): r["q0"] for r in records}
+    assert all(q0[(t, "single")] == q0[(t, "active")] for t in range(3))
+    with np.load(out / "curves.npz") as z:
+        assert z["active"].shape == (3, 12)
+        np.testing.assert_allclose(z["active"][:, -1], [r["ergodic_final"] for r in records
+                                                        if r["variant"] == "active"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["variants"]) == {"single", "active"}
+    for name in ("ergodicity.png", "ergodicity.pdf", "trajectories.png"):
+        assert (out / name).stat().st_size > 1000
+    # a second run into the same directory must not clobber it
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2
+    assert main(["plot", str(out)]) == 0

@@ -1,0 +1,70 @@
+"""Weighting, wrenches, manipulability and the consensus (eqs. 10-19)."""
+
+import numpy as np
+import pytest
+
+from wbloc import control
+from wbloc.robots.base import JointLimits
+
+
+def test_local_weights_normalise_per_body_and_follow_temperature() -> None:
+    u = np.array([1.0, 3.0, 2.0, 2.0, 0.0])
+    owner = np.array([0, 0, 1, 1, 2])
+    w = control.local_weights(u, owner, 3)
+    np.testing.assert_allclose(w, [0.25, 0.75, 0.5, 0.5, 0.0])
+    np.testing.assert_allclose(control.uniform_weights(owner, 3), [0.5, 0.5, 0.5, 0.5, 1.0])
+
+
+def test_wrench_is_net_force_and_moment_about_com() -> None:
+    f = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    x = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    V = control.body_wrenches(f, x, np.zeros((1, 3)), np.array([0, 0]))
+    # r x f: (0,1,0)x(1,0,0) = (0,0,-1); (1,0,0)x(0,2,0) = (0,0,2)
+    np.testing.assert_allclose(V, [[1.0, 2.0, 0.0, 0.0, 0.0, 1.0]])
+    V2 = control.body_wrenches(f[:, :2], x[:, :2], np.zeros((1, 2)), np.array([0, 0]), moment_scale=3.0)
+    np.testing.assert_allclose(V2, [[1.0, 2.0, 3.0]])
+
+
+def test_manipulability_is_product_of_singular_values() -> None:
+    J = np.random.default_rng(0).normal(size=(6, 7))
+    assert control.manipulability(J) == pytest.approx(np.prod(np.linalg.svd(J, compute_uv=False)))
+    assert control.manipulability(np.zeros((3, 7))) == 0.0
+
+
+def test_consensus_is_weighted_pseudo_inverse() -> None:
+    """Eq. 18 without damping on an over-determined stack equals (J^T W J)^-1 J^T W V."""
+    rng = np.random.default_rng(1)
+    Js = [rng.normal(size=(6, 7)) for _ in range(3)]
+    Vs = [rng.normal(size=6) for _ in range(3)]
+    w = np.array([0.2, 1.0, 3.0])
+    q = control.consensus_velocity(Js, Vs, w, damping=0.0)
+    J, V, W = np.vstack(Js), np.concatenate(Vs), np.diag(np.repeat(w, 6))
+    np.testing.assert_allclose(q, np.linalg.solve(J.T @ W @ J, J.T @ W @ V), rtol=1e-9)
+    # the scale of the weights does not matter, their ratio does
+    np.testing.assert_allclose(control.consensus_velocity(Js, Vs, 10 * w, 0.0), q, rtol=1e-9)
+    assert not np.allclose(control.consensus_velocity(Js, Vs, w[::-1], 0.0), q)
+
+
+def test_damped_consensus_is_minimum_norm_when_redundant() -> None:
+    rng = np.random.default_rng(2)
+    J, V = rng.normal(size=(3, 7)), rng.normal(size=3)
+    q = control.consensus_velocity([J], [V], np.array([1.0]), damping=1e-6)
+    np.testing.assert_allclose(q, np.linalg.pinv(J) @ V, rtol=1e-6)
+    # near a singularity the damped solution stays bounded
+    Js = np.vstack([J[:2], J[1] + 1e-9])
+    q_sing = control.consensus_velocity([Js], [np.array([0, 0, 1.0])], np.array([1.0]), damping=0.05)
+    assert np.linalg.norm(q_sing) < 100
+
+
+def test_speed_scaling_and_limits() -> None:
+    lim = JointLimits(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([2.0, 1.0]))
+    capped = control.cap_joint_speed(np.array([1.0, 4.0]), lim)
+    np.testing.assert_allclose(capped, [0.25, 1.0])  # direction kept
+    np.testing.assert_allclose(control.cap_joint_speed(np.array([0.5, 0.5]), lim), [0.5, 0.5])
+    q = np.array([0.95, 0.0])
+    clamped = control.respect_position_limits(q, np.array([1.0, -1.0]), 0.1, lim)
+    assert q[0] + clamped[0] * 0.1 == pytest.approx(1.0)
+    assert clamped[1] == -1.0
+    tw = control.scale_twists([np.array([3.0, 4.0, 1.0]), np.array([1.0, 0.0, 0.0])], 2, 0.5)
+    np.testing.assert_allclose(tw[0], [0.3, 0.4, 0.1])
+    np.testing.assert_allclose(tw[1], [0.1, 0.0, 0.0])

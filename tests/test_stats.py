@@ -1,0 +1,197 @@
+"""Tests for wbloc.stats against hand-computed values and scipy."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from wbloc.stats import LogRank, Survival, bootstrap_ci, compare, kaplan_meier, logrank, summarize
+
+# Censored example: durations [1, 2, 2, 3, 4, 5]; the second 2 and the 4 are censored.
+DURATIONS = [1, 2, 2, 3, 4, 5]
+OBSERVED = [True, True, False, True, False, True]
+
+
+def test_kaplan_meier_hand_computed() -> None:
+    # t=1: at risk 6, 1 event          -> S = 5/6
+    # t=2: at risk 5, 1 event (the censored 2 is still at risk at 2)
+    #                                   -> S = 5/6 * (1 - 1/5) = 4/6 = 2/3
+    # t=3: at risk 3 (both 2s gone), 1 event -> S = 2/3 * (1 - 1/3) = 4/9
+    # t=4: censoring only, not listed; at risk drops to 1
+    # t=5: at risk 1, 1 event          -> S = 4/9 * 0 = 0
+    km = kaplan_meier(DURATIONS, OBSERVED)
+    np.testing.assert_array_equal(km.times, [1, 2, 3, 5])
+    np.testing.assert_array_equal(km.at_risk, [6, 5, 3, 1])
+    np.testing.assert_array_equal(km.events, [1, 1, 1, 1])
+    np.testing.assert_allclose(km.survival, [5 / 6, 2 / 3, 4 / 9, 0.0], rtol=1e-12)
+    # Independent product-limit check of scipy's survival against our counts.
+    np.testing.assert_allclose(km.survival, np.cumprod(1 - km.events / km.at_risk), rtol=1e-12)
+
+
+def test_kaplan_meier_step_function_and_median() -> None:
+    km = kaplan_meier(DURATIONS, OBSERVED)
+    assert km.at(0.5) == 1.0
+    assert km.at(1.0) == pytest.approx(5 / 6)  # right-continuous: value just after t
+    assert km.at(2.5) == pytest.approx(2 / 3)
+    assert km.at(4.0) == pytest.approx(4 / 9)
+    assert km.at(10.0) == 0.0
+    # S(2) = 2/3 > 0.5, S(3) = 4/9 <= 0.5 -> median 3.
+    assert km.median() == 3.0
+
+
+def test_kaplan_meier_loglog_greenwood_band() -> None:
+    # Greenwood sums d / (n (n - d)):
+    #   t=1: 1/(6*5) = 1/30
+    #   t=3: 1/30 + 1/(5*4) + 1/(3*2) = 2/60 + 3/60 + 10/60 = 1/4
+    # log-log: se = sqrt(sum) / |ln S|, band = S ** exp(+-z se).
+    km = kaplan_meier(DURATIONS, OBSERVED)
+    z = stats.norm.ppf(0.975)
+    for i, s, greenwood in [(0, 5 / 6, 1 / 30), (2, 4 / 9, 1 / 4)]:
+        se = math.sqrt(greenwood) / abs(math.log(s))
+        assert km.lower[i] == pytest.approx(s ** math.exp(z * se), rel=1e-10)
+        assert km.upper[i] == pytest.approx(s ** math.exp(-z * se), rel=1e-10)
+    assert np.isnan(km.lower[3]) and np.isnan(km.upper[3])  # undefined at S = 0
+
+
+def test_kaplan_meier_without_censoring_is_one_minus_ecdf() -> None:
+    x = np.random.default_rng(3).exponential(2.0, size=40).round(1)  # rounding makes ties
+    km = kaplan_meier(x, np.ones(x.size, dtype=bool))
+    np.testing.assert_array_equal(km.times, np.unique(x))
+    for t in np.linspace(-1, x.max() + 1, 97):
+        assert km.at(t) == pytest.approx(1 - np.mean(x <= t), abs=1e-12)
+
+
+def test_kaplan_meier_all_censored_and_empty() -> None:
+    for km in (kaplan_meier([5, 5, 5], [False] * 3), kaplan_meier([], [])):
+        assert isinstance(km, Survival)
+        assert km.times.size == 0 and km.survival.size == 0
+        assert km.at(100.0) == 1.0
+        assert km.median() is None
+
+
+def test_kaplan_meier_rejects_bad_input() -> None:
+    with pytest.raises(ValueError):
+        kaplan_meier([1, 2], [True])
+    with pytest.raises(ValueError):
+        kaplan_meier([1, math.nan], [True, True])
+    with pytest.raises(ValueError):
+        kaplan_meier([-1, 2], [True, True])
+
+
+def test_survival_arrays_are_read_only() -> None:
+    km = kaplan_meier(DURATIONS, OBSERVED)
+    with pytest.raises(ValueError):
+        km.survival[0] = 0.0
+
+
+def test_bootstrap_ci_contains_median_deterministic_and_narrows() -> None:
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(10, 2, size=15), rng.normal(10, 2, size=1500)
+    low, high = bootstrap_ci(small, seed=1)
+    assert low <= np.median(small) <= high
+    assert bootstrap_ci(small, seed=1) == (low, high)
+    assert bootstrap_ci(small, seed=2) != (low, high)
+    low_l, high_l = bootstrap_ci(large, seed=1, n_resamples=2000)
+    assert high_l - low_l < (high - low) / 3
+
+
+def test_bootstrap_ci_degenerate_inputs() -> None:
+    assert all(math.isnan(v) for v in bootstrap_ci([]))
+    assert all(math.isnan(v) for v in bootstrap_ci([4.0]))
+    assert bootstrap_ci([3.0, 3.0, 3.0]) == (3.0, 3.0)
+
+
+def test_logrank_identical_and_separated_groups() -> None:
+    t = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    e = [True, True, False, True, True, False]
+    same = logrank(t, e, t, e)
+    assert isinstance(same, LogRank)
+    assert same.statistic == pytest.approx(0.0, abs=1e-12)
+    assert same.pvalue == pytest.approx(1.0)
+    fast, slow = np.arange(1.0, 21.0), np.arange(101.0, 121.0)
+    separated = logrank(fast, np.ones(20, bool), slow, np.ones(20, bool))
+    assert separated.pvalue < 0.01
+
+
+def test_logrank_hand_computed() -> None:
+    # A: [1, 3, 4+], B: [2, 4, 5] ('+' = censored). At each event time, with n at
+    # risk (nA in A), d events: E_A = nA d / n, V = nA nB d (n - d) / (n^2 (n - 1)).
+    #   t=1: n=6, nA=3, d=1 (A): E=3/6=1/2, V=3*3*1*5/(36*5)=1/4
+    #   t=2: n=5, nA=2, d=1 (B): E=2/5,     V=2*3*1*4/(25*4)=6/25
+    #   t=3: n=4, nA=2, d=1 (A): E=2/4=1/2, V=2*2*1*3/(16*3)=1/4
+    #   t=4: n=3, nA=1 (4+ still at risk), d=1 (B): E=1/3, V=1*2*1*2/(9*2)=2/9
+    #   t=5: n=1, nA=0, d=1 (B): E=0, V=0
+    # O_A=2, E_A=15/30+12/30+15/30+10/30=26/15, O-E=4/15
+    # V=225/900+216/900+225/900+200/900=433/450
+    # chi2=(4/15)^2/(433/450)=(16/225)*(450/433)=32/433
+    result = logrank([1, 3, 4], [True, True, False], [2, 4, 5], [True, True, True])
+    assert result.statistic == pytest.approx(32 / 433, rel=1e-12)
+    assert result.pvalue == pytest.approx(stats.chi2.sf(32 / 433, df=1), rel=1e-10)
+
+
+def test_summarize_zero_found_is_json_safe() -> None:
+    summary = summarize([False] * 5, [None] * 5, budget_s=30.0, seed=0)
+    json.dumps(summary, allow_nan=False)
+    assert summary["trials"] == 5 and summary["found"] == 0
+    assert summary["success_rate"] == 0.0
+    # Wilson score interval at k = 0: [0, z^2 / (n + z^2)] = [0, 3.8415 / 8.8415].
+    z2 = stats.norm.ppf(0.975) ** 2
+    assert summary["success_rate_ci"] == pytest.approx([0.0, z2 / (5 + z2)], rel=1e-10)
+    for key in ("median_time_s", "median_time_ci", "mean_time_s", "mean_time_ci", "km_median_time_s"):
+        assert summary[key] is None, key
+    assert summary["km_times"] == [] and summary["km_survival"] == []
+
+
+def test_summarize_no_trials_is_json_safe() -> None:
+    summary = summarize([], [], budget_s=30.0, seed=0)
+    json.dumps(summary, allow_nan=False)
+    assert summary["trials"] == 0 and summary["success_rate"] is None
+    assert summary["success_rate_ci"] is None
+
+
+def test_summarize_all_found_odd_n_km_median_is_plain_median() -> None:
+    times = [7.0, 1.5, 3.0, 9.0, 2.0, 3.0, 4.5]
+    summary = summarize([True] * 7, times, budget_s=30.0, seed=0)
+    assert summary["km_median_time_s"] == summary["median_time_s"] == float(np.median(times))
+    assert summary["success_rate"] == 1.0
+
+
+def test_summarize_mixed_trials() -> None:
+    found = [True, False, True, True, False, True]
+    times = [4.0, None, 2.0, 8.0, 12.0, 6.0]  # time_s of unfound trials is ignored
+    summary = summarize(found, times, budget_s=10.0, seed=0)
+    json.dumps(summary, allow_nan=False)
+    assert summary["trials"] == 6 and summary["found"] == 4
+    assert summary["median_time_s"] == 5.0 and summary["mean_time_s"] == 5.0
+    low, high = summary["median_time_ci"]
+    assert 2.0 <= low <= 5.0 <= high <= 8.0
+    assert summary["km_times"] == [2.0, 4.0, 6.0, 8.0]
+    # S: 5/6, 5/6*4/5=4/6, 4/6*3/4=3/6 -> median 6 (S = 0.5 counts as reached).
+    assert summary["km_survival"][:3] == pytest.approx([5 / 6, 4 / 6, 3 / 6])
+    assert summary["km_median_time_s"] == 6.0
+    assert summary["km_lower"][0] < 5 / 6 < summary["km_upper"][0]
+    with pytest.raises(ValueError):
+        summarize([True], [None], budget_s=10.0, seed=0)
+
+
+def test_compare_skips_first_group() -> None:
+    groups = {
+        "baseline": ([True] * 10, [float(t) for t in range(1, 11)]),
+        "same": ([True] * 10, [float(t) for t in range(1, 11)]),
+        "slow": ([True] * 10 + [False] * 10, [float(t) for t in range(50, 60)] + [None] * 10),
+    }
+    result = compare(groups, budget_s=100.0)
+    json.dumps(result, allow_nan=False)
+    assert list(result) == ["same", "slow"]
+    assert result["same"]["pvalue"] == pytest.approx(1.0)
+    assert result["slow"]["pvalue"] < 0.01
+    assert compare({"only": ([False], [None])}, budget_s=1.0) == {}
+
+
+def test_compare_no_events_gives_none() -> None:
+    groups = {"a": ([False, False], [None, None]), "b": ([False], [None])}
+    assert compare(groups, budget_s=5.0) == {"b": {"statistic": None, "pvalue": None}}

@@ -1,0 +1,5 @@
+import sys
+
+from wbloc.cli import main
+
+sys.exit(main())

@@ -1,0 +1,156 @@
+"""Many trials: seeded jobs on an executor, results written as they finish, resumable.
+
+Layout of an output directory:
+  trials.jsonl   one JSON record per finished (variant, trial), appended and flushed at once
+  .parts/        per-trial arrays (metric curve, joint path) written atomically
+  curves.npz     the metric curves gathered per variant (trials x steps)
+  summary.json   statistics per variant
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import traceback
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from tqdm import tqdm
+
+from wbloc.scenario import Scenario
+from wbloc.trial import TrialResult, run_coverage_trial
+
+Job = tuple[str, int]  # (variant, trial)
+
+
+def run_job(scenario: Scenario, variant: str, trial: int) -> TrialResult:
+    """One trial of the scenario's kind; runs in a worker process."""
+    return run_coverage_trial(scenario, variant, trial)
+
+
+def _safe_job(scenario: Scenario, variant: str, trial: int) -> TrialResult | dict:
+    """A trial that raises becomes a record carrying its error; the batch goes on."""
+    try:
+        return run_job(scenario, variant, trial)
+    except Exception as exc:  # noqa: BLE001 - any failure of one trial is data
+        return {"variant": variant, "trial": trial, "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=5)}
+
+
+@dataclass
+class Results:
+    """What is on disk in an output directory."""
+
+    out: Path
+
+    @property
+    def records_path(self) -> Path:
+        return self.out / "trials.jsonl"
+
+    @property
+    def parts(self) -> Path:
+        return self.out / ".parts"
+
+    def records(self) -> list[dict]:
+        """Complete lines of trials.jsonl; a torn last line (killed mid-write) is skipped."""
+        if not self.records_path.exists():
+            return []
+        out = []
+        for line in self.records_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return out
+
+    def latest(self) -> list[dict]:
+        """One record per (variant, trial): the last written (a rerun supersedes an error)."""
+        by_job = {(r["variant"], r["trial"]): r for r in self.records()}
+        return sorted(by_job.values(), key=lambda r: (r["variant"], r["trial"]))
+
+    def done(self) -> set[Job]:
+        return {(r["variant"], r["trial"]) for r in self.latest() if "error" not in r}
+
+    def save_arrays(self, result: TrialResult) -> None:
+        self.parts.mkdir(exist_ok=True)
+        name = f"{result.record['variant']}--{result.record['trial']}"
+        tmp = self.parts / f"{name}.tmp.npz"
+        arrays = {"curve": result.curve}
+        if result.record["trial"] == 0:
+            arrays["path"] = result.path
+        np.savez(tmp, **arrays)
+        os.replace(tmp, self.parts / f"{name}.npz")
+
+    def gather_curves(self, scenario: Scenario) -> dict[str, np.ndarray]:
+        """curves.npz: per variant a (trials x steps) array in trial order, and trial 0's path."""
+        out: dict[str, np.ndarray] = {}
+        for v in scenario.variants:
+            rows, trials = [], []
+            for t in range(scenario.run.trials):
+                part = self.parts / f"{v.name}--{t}.npz"
+                if part.exists():
+                    with np.load(part) as z:
+                        rows.append(z["curve"])
+                        if "path" in z:
+                            out[f"path/{v.name}"] = z["path"]
+                    trials.append(t)
+            if rows:
+                out[v.name] = np.stack(rows)
+                out[f"trials/{v.name}"] = np.array(trials)
+        np.savez(self.out / "curves.npz", **out)
+        return out
+
+
+def make_executor(workers: int) -> Executor | None:
+    """A process pool using spawn (each worker builds its own PyBullet clients); None for inline."""
+    if workers <= 1:
+        return None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _results(scenario: Scenario, jobs: list[Job], executor: Executor | None) -> Iterator[TrialResult | dict]:
+    if executor is None:
+        for variant, trial in jobs:
+            yield _safe_job(scenario, variant, trial)
+        return
+    futures: list[Future] = [executor.submit(_safe_job, scenario, v, t) for v, t in jobs]
+    try:
+        for fut in as_completed(futures):
+            yield fut.result()
+    finally:
+        for fut in futures:
+            fut.cancel()
+
+
+def run_batch(scenario: Scenario, out: Path, *, workers: int = 1, resume: bool = False,
+              progress: bool = True) -> tuple[list[dict], int]:
+    """Run every missing (variant, trial); returns all records on disk and the number that failed now."""
+    res = Results(out)
+    out.mkdir(parents=True, exist_ok=True)
+    done = res.done() if resume else set()
+    jobs = [(v.name, t) for v in scenario.variants for t in range(scenario.run.trials) if (v.name, t) not in done]
+    failed = 0
+    executor = make_executor(workers)
+    bar = tqdm(total=len(jobs), disable=not progress, unit="trial", dynamic_ncols=True)
+    try:
+        with res.records_path.open("a") as sink:
+            for result in _results(scenario, jobs, executor):
+                if isinstance(result, dict):
+                    record = result
+                    failed += 1
+                else:
+                    res.save_arrays(result)
+                    record = result.record
+                sink.write(json.dumps(record) + "\n")
+                sink.flush()
+                bar.update(1)
+                bar.set_postfix(failed=failed, refresh=False)
+    finally:
+        bar.close()
+        if executor is not None:
+            executor.shutdown(wait=True, cancel_futures=True)
+    return res.latest(), failed

@@ -1,0 +1,142 @@
+"""Command line: ``wbloc run | check | plot | bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+from wbloc.errors import ScenarioError
+from wbloc.scenario import DEFAULT_SCENARIO, Scenario, load, parse
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(2, f"wbloc: error: {message}\n")
+
+
+def _scenario_from_args(args: argparse.Namespace) -> Scenario:
+    scenario = load(args.scenario)
+    run = scenario.run
+    if args.trials is not None:
+        if args.trials < 1:
+            raise ScenarioError(f"--trials: must be >= 1, got {args.trials}")
+        run = replace(run, trials=args.trials)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ScenarioError(f"--seed: must be >= 0, got {args.seed}")
+        run = replace(run, seed=args.seed)
+    return replace(scenario.select(args.variant), run=run)
+
+
+def _stored_scenario(out: Path) -> Scenario:
+    """The scenario a run directory was made with (its TOML copy plus overrides)."""
+    meta = json.loads((out / "run.json").read_text())
+    data = tomllib.loads((out / "scenario.toml").read_text())
+    scenario = parse(data, meta["name"], Path(meta["base_dir"]))
+    run = replace(scenario.run, trials=meta["trials"], seed=meta["seed"])
+    return replace(scenario.select(meta["variants"]), run=run)
+
+
+def _prepare_out(scenario: Scenario, source: Path, out: Path, resume: bool) -> None:
+    meta = {"name": scenario.name, "base_dir": str(scenario.base_dir), "trials": scenario.run.trials,
+            "seed": scenario.run.seed, "variants": [v.name for v in scenario.variants]}
+    if (out / "trials.jsonl").exists():
+        if not resume:
+            raise ScenarioError(f"--out: {out} already holds results (use --resume, or another --out)")
+        if _stored_scenario(out) != scenario:
+            raise ScenarioError(f"--resume: {out} was made with a different scenario, trials, seed or variants")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.toml").write_text(source.read_text())
+    (out / "run.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    s = load(args.scenario)
+    print(f"{args.scenario}: ok ({s.kind}, {s.run.trials} trials, variants: "
+          f"{', '.join(v.name for v in s.variants)})")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from wbloc import batch, report
+
+    if args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    scenario = _scenario_from_args(args)
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    _prepare_out(scenario, Path(args.scenario), out, args.resume)
+    records, failed = batch.run_batch(scenario, out, workers=args.workers, resume=args.resume,
+                                      progress=not args.quiet)
+    report.write(scenario, out, records)
+    print(report.text(scenario, out, records))
+    if failed:
+        print(f"{failed} trial(s) failed: see the 'error' field in {out / 'trials.jsonl'}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from wbloc import batch, report
+
+    out = Path(args.dir)
+    if not (out / "run.json").exists():
+        raise ScenarioError(f"DIR: {out} is not a wbloc run directory (no run.json)")
+    scenario = _stored_scenario(out)
+    records = batch.Results(out).latest()
+    for path in report.figures(scenario, out, records):
+        print(path)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from wbloc import bench
+
+    return bench.main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="wbloc", description="Whole-body ergodic exploration and contact localization testbed.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run a scenario's trials and write records, summary and figures")
+    run.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
+                     help="scenario TOML file (default: the built-in localization experiment)")
+    run.add_argument("--out", help="output directory (default: runs/<scenario name>)")
+    run.add_argument("--trials", type=int, help="number of trials per variant")
+    run.add_argument("--seed", type=int, help="root seed of the trials")
+    run.add_argument("--variant", action="append", metavar="NAME", help="run only this variant (repeatable)")
+    run.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    run.add_argument("--resume", action="store_true", help="run only the trials missing from --out")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    check = sub.add_parser("check", help="validate a scenario file without running it")
+    check.add_argument("scenario")
+    check.set_defaults(func=cmd_check)
+
+    plot = sub.add_parser("plot", help="(re)draw the figures of a run directory")
+    plot.add_argument("dir")
+    plot.set_defaults(func=cmd_plot)
+
+    bench = sub.add_parser("bench", help="measure control-step rates against the reference path")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--repeats", type=int, default=5, help="timed repeats (median reported)")
+    bench.add_argument("--steps", type=int, default=300, help="control steps per repeat")
+    bench.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help, or a bad argument (already printed)
+        return int(exc.code or 0)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"wbloc: error: {exc}", file=sys.stderr)
+        return 2

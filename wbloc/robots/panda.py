@@ -1,0 +1,292 @@
+"""The Franka Emika Panda seen through one PyBullet client (paper §IV-B).
+
+Links are numbered as in the paper: link k = ``panda_linkk`` (k = 1..7), which
+is PyBullet link index k - 1. Link 7's *body* also carries everything rigidly
+attached to it: ``panda_link8``, the hand and the two fingers, which are held
+closed. Its mesh and centre of mass combine all of them, expressed in the
+``panda_link7`` URDF frame.
+
+Every pose is the URDF link frame (``getLinkState(...)[4:6]``), never the
+centre-of-mass frame (``[0:2]``); points on links are given in that frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import TracebackType
+from typing import Sequence
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet
+import pybullet_data
+import trimesh
+from pybullet_utils.bullet_client import BulletClient
+
+from wbloc.robots.base import JointLimits, LinkStates
+
+URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+LIMIT_MARGIN = 0.05  # [rad] kept clear of each soft (safety_controller) limit
+ARM_JOINTS = tuple(range(7))  # PyBullet joint indices of panda_joint1..7
+FINGER_JOINTS = (9, 10)  # prismatic finger joints, held at 0 (closed)
+FINGER_FORCE = 20.0  # [N] holding force of each finger, the URDF effort limit
+N_LINKS = 7
+_N_DOF = 9  # movable DoF PyBullet expects in calculateJacobian: 7 arm + 2 fingers
+_ZEROS_DOF = [0.0] * _N_DOF
+_FINGERS_CLOSED = [0.0, 0.0]
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def _origin(element: ET.Element | None) -> np.ndarray:
+    """4x4 pose of a URDF ``<origin>`` (identity if absent)."""
+    pose = np.eye(4)
+    if element is not None:
+        pose[:3, :3] = _rpy_matrix([float(v) for v in element.get("rpy", "0 0 0").split()])
+        pose[:3, 3] = [float(v) for v in element.get("xyz", "0 0 0").split()]
+    return pose
+
+
+class Panda:
+    """A fixed-base Panda loaded from ``pybullet_data``'s ``franka_panda/panda.urdf``.
+
+    client: the PyBullet client to load into; if None, the Panda creates and
+    owns a DIRECT client, which :meth:`close` disconnects.
+    base_position: world position of ``panda_link0`` [m].
+    """
+
+    dim: int = 3
+    limits: JointLimits
+
+    def __init__(
+        self,
+        client: BulletClient | None = None,
+        base_position: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        self._owns_client = client is None
+        self._closed = False
+        self.client = BulletClient(pybullet.DIRECT) if client is None else client
+        self.base_position = np.asarray(base_position, dtype=float)
+        self.body_id = self.client.loadURDF(
+            str(URDF_PATH), basePosition=self.base_position.tolist(), useFixedBase=True
+        )
+        for j in FINGER_JOINTS:
+            self.client.resetJointState(self.body_id, j, 0.0)
+        self.client.setJointMotorControlArray(
+            self.body_id,
+            FINGER_JOINTS,
+            pybullet.POSITION_CONTROL,
+            targetPositions=_FINGERS_CLOSED,
+            forces=[FINGER_FORCE] * len(FINGER_JOINTS),
+        )
+        # Bound client methods: BulletClient otherwise rebuilds a partial per call.
+        self._get_link_states = self.client.getLinkStates
+        self._get_joint_states = self.client.getJointStates
+        self._reset_joints = self.client.resetJointStatesMultiDof
+        self._jacobian = self.client.calculateJacobian
+        self._matrix = self.client.getMatrixFromQuaternion
+        self._closest = self.client.getClosestPoints
+
+        n_joints = self.client.getNumJoints(self.body_id)
+        infos = [self.client.getJointInfo(self.body_id, j) for j in range(n_joints)]
+        self._link_names = [info[12].decode() for info in infos]
+        joint_index = {info[1].decode(): j for j, info in enumerate(infos)}
+        self._parse_urdf(ET.parse(URDF_PATH).getroot(), joint_index)
+        self._com = self._body_coms()
+        self._self_pairs = [(a, b) for a in range(-1, n_joints) for b in range(a + 1, n_joints)
+                            if abs(self.body_of(a) - self.body_of(b)) > 1]
+        self._meshes: dict[int, trimesh.Trimesh] = {}
+
+    def _parse_urdf(self, root: ET.Element, joint_index: dict[str, int]) -> None:
+        """Limits, the rigid parts of link 7's body and their collision meshes, from the URDF."""
+        joints = {j.get("name"): j for j in root.iter("joint")}
+        arm = [joints[f"panda_joint{k}"] for k in range(1, N_LINKS + 1)]
+        limit = [j.find("limit").attrib for j in arm]
+        soft = [j.find("safety_controller").attrib for j in arm]
+        self._hard_limits = (
+            np.array([float(a["lower"]) for a in limit]),
+            np.array([float(a["upper"]) for a in limit]),
+        )
+        self.limits = JointLimits(
+            lower=np.array([float(a["soft_lower_limit"]) for a in soft]) + LIMIT_MARGIN,
+            upper=np.array([float(a["soft_upper_limit"]) for a in soft]) - LIMIT_MARGIN,
+            velocity=np.array([float(a["velocity"]) for a in limit]),
+        )
+        self._effort_limits = np.array([float(a["effort"]) for a in limit])
+
+        # Link frames rigidly attached to panda_link7 (fixed joints and the closed
+        # fingers, whose prismatic joints sit at 0), as poses in the link-7 frame.
+        children: dict[str, list[ET.Element]] = {}
+        for j in joints.values():
+            children.setdefault(j.find("parent").get("link"), []).append(j)
+        self._in_link7: dict[int, np.ndarray] = {N_LINKS - 1: np.eye(4)}
+        stack = [("panda_link7", np.eye(4))]
+        while stack:
+            parent, pose = stack.pop()
+            for j in children.get(parent, []):
+                if j.get("type") in ("fixed", "prismatic"):
+                    child_pose = pose @ _origin(j.find("origin"))
+                    self._in_link7[joint_index[j.get("name")]] = child_pose
+                    stack.append((j.find("child").get("link"), child_pose))
+        self.ee_point = self._in_link7[self._link_names.index("panda_grasptarget")][:3, 3].copy()
+
+        links = {link.get("name"): link for link in root.iter("link")}
+        self._collision: dict[int, tuple[Path, np.ndarray]] = {}
+        for index, name in enumerate(self._link_names):
+            collision = links[name].find("collision")
+            if collision is not None:
+                filename = collision.find("geometry/mesh").get("filename")
+                path = URDF_PATH.parent / filename.removeprefix("package://")
+                self._collision[index] = (path, _origin(collision.find("origin")))
+
+    def _body_coms(self) -> list[np.ndarray]:
+        """Centre of mass of each paper link's body in its link frame [m].
+
+        PyBullet's local inertial position (``getDynamicsInfo[3]``, measured from
+        the URDF link frame), mass-weighted over the parts of link 7's body.
+        """
+        info = [self.client.getDynamicsInfo(self.body_id, i) for i in range(len(self._link_names))]
+        masses = np.array([info[i][0] for i in self._in_link7])
+        parts = np.array([p[:3, :3] @ info[i][3] + p[:3, 3] for i, p in self._in_link7.items()])
+        return [np.array(info[i][3]) for i in range(N_LINKS - 1)] + [masses @ parts / masses.sum()]
+
+    @property
+    def hard_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) URDF ``<limit>`` positions [rad], wider than ``limits``."""
+        return self._hard_limits[0].copy(), self._hard_limits[1].copy()
+
+    @property
+    def effort_limits(self) -> np.ndarray:
+        """(7,) joint torque limits [N m] from the URDF."""
+        return self._effort_limits.copy()
+
+    # ----------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Disconnect the client if this Panda created it."""
+        if self._owns_client and not self._closed:
+            self.client.disconnect()
+        self._closed = True
+
+    def __enter__(self) -> Panda:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ link numbers
+    @staticmethod
+    def bullet_link(link: int) -> int:
+        """PyBullet link index of paper link ``link`` (1..7)."""
+        if not 1 <= link <= N_LINKS:
+            raise ValueError(f"Panda links are numbered 1..{N_LINKS}, got {link}")
+        return link - 1
+
+    @staticmethod
+    def body_of(bullet_index: int) -> int:
+        """Paper link whose body holds PyBullet link ``bullet_index`` (0 = the base).
+
+        Indices 6..11 (link7, link8, hand, fingers, grasp target) all belong to link 7.
+        """
+        return min(bullet_index + 1, N_LINKS)
+
+    def link_name(self, link: int) -> str:
+        """URDF name of paper link ``link``, e.g. ``panda_link6``."""
+        return self._link_names[self.bullet_link(link)]
+
+    # -------------------------------------------------------------- kinematics
+    def joint_positions(self) -> np.ndarray:
+        """(7,) current arm joint positions [rad]."""
+        return np.array([s[0] for s in self._get_joint_states(self.body_id, ARM_JOINTS)])
+
+    def set_configuration(self, q: np.ndarray) -> None:
+        """Teleport the arm to ``q`` (7,) [rad] with zero velocity (kinematic mode).
+
+        A no-op if the arm is already exactly at ``q``, so reading link states at
+        the measured configuration leaves a dynamic simulation undisturbed.
+        """
+        q = np.asarray(q, dtype=float)
+        if q.shape != (N_LINKS,):
+            raise ValueError(f"q must have shape (7,), got {q.shape}")
+        if not np.array_equal(q, self.joint_positions()):
+            self._reset_joints(self.body_id, ARM_JOINTS, q.reshape(-1, 1).tolist())
+
+    def link_states(self, q: np.ndarray, links: Sequence[int], points: np.ndarray) -> LinkStates:
+        """Poses of paper links ``links`` at configuration ``q``, and Jacobians at points.
+
+        points: (L, 3) one body-fixed point per link, in its URDF link frame [m].
+        The Jacobian (L, 6, 7) maps arm joint velocities to the point's linear
+        velocity and the link's angular velocity in the world frame.
+        """
+        self.set_configuration(q)
+        points = np.asarray(points, dtype=float)
+        indices = [self.bullet_link(k) for k in links]
+        if points.shape != (len(indices), 3):
+            raise ValueError(f"points must have shape ({len(indices)}, 3), got {points.shape}")
+        states = self._get_link_states(self.body_id, indices, computeForwardKinematics=1)
+        origin = np.array([s[4] for s in states])
+        rotation = np.array([self._matrix(s[5]) for s in states]).reshape(-1, 3, 3)
+        q_dof = np.asarray(q, dtype=float).tolist() + _FINGERS_CLOSED
+        rows = []
+        for index, point in zip(indices, points.tolist()):
+            linear, angular = self._jacobian(
+                self.body_id, index, point, q_dof, _ZEROS_DOF, _ZEROS_DOF
+            )
+            rows.append(linear + angular)
+        jacobian = np.ascontiguousarray(np.array(rows).reshape(-1, 6, _N_DOF)[:, :, :N_LINKS])
+        world = (rotation @ points[:, :, None])[:, :, 0] + origin
+        return LinkStates(rotation=rotation, origin=origin, point=world, jacobian=jacobian)
+
+    def self_collision(self, margin: float = 0.0) -> bool:
+        """Whether two non-adjacent bodies are closer than ``margin`` [m] at the current configuration.
+
+        Works whether or not PyBullet's self-collision flag is set; parts of one
+        body (link 7 with hand and fingers) and neighbouring links are not tested.
+        """
+        for a, b in self._self_pairs:
+            if self._closest(self.body_id, self.body_id, margin, linkIndexA=a, linkIndexB=b):
+                return True
+        return False
+
+    # ---------------------------------------------------------------- geometry
+    def _parts(self, link: int) -> list[int]:
+        """PyBullet links whose collision meshes make up paper link ``link``'s body."""
+        index = self.bullet_link(link)
+        return list(self._in_link7) if link == N_LINKS else [index]
+
+    def mesh(self, link: int) -> trimesh.Trimesh:
+        """Collision mesh of paper link ``link``'s body in its URDF link frame [m] (a copy)."""
+        if link not in self._meshes:
+            parts = []
+            for index in self._parts(link):
+                if index not in self._collision:
+                    continue
+                path, collision_pose = self._collision[index]
+                part = trimesh.load(path, force="mesh")
+                part.apply_transform(self._in_link7.get(index, np.eye(4)) @ collision_pose)
+                parts.append(part)
+            self._meshes[link] = trimesh.util.concatenate(parts)
+        return self._meshes[link].copy()
+
+    def com(self, link: int) -> np.ndarray:
+        """(3,) centre of mass of paper link ``link``'s body in its URDF link frame [m]."""
+        return self._com[self.bullet_link(link)].copy()
+
+    def volume(self, link: int) -> float:
+        """Volume nu of the convex hull of :meth:`mesh` [m^3] (the meshes are not watertight)."""
+        return float(self.mesh(link).convex_hull.volume)
