@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from wbloc import field as F
+from wbloc import kernels
 from wbloc import targets
 from wbloc.grid import Grid, sample_multilinear
 from wbloc.kernels import FieldKernels
@@ -25,8 +26,10 @@ def test_heat_conserved_without_source(grid: Grid) -> None:
     dt, alpha = 0.5, 2e-4
     explicit = F.heat_step_explicit(grid, u0, zero, alpha, 1.0, dt)
     exact = F.DctHeatSolver(grid, alpha, 1.0, dt).step(u0, zero)
-    k = FieldKernels(grid, 1.0, 1)
-    fast = k.diffuse(u0.copy(), zero, alpha * dt / 7 / grid.cell**2, 0.0, 7)
+    shape3 = FieldKernels(grid, 1.0, 1).shape3
+    fast, tmp = u0.copy().reshape(shape3), np.zeros(shape3)
+    kernels._diffuse(fast, zero.reshape(shape3), alpha * dt / 8 / grid.cell**2, 0.0, 8, tmp)  # even: in fast
+    fast = fast.reshape(grid.shape)
     for u in (explicit, exact, fast):
         assert abs(u.sum() - u0.sum()) < 1e-12 * u0.size
         assert not np.allclose(u, u0)  # it did diffuse

@@ -28,7 +28,12 @@ Job = tuple[str, int]  # (variant, trial)
 
 
 def run_job(scenario: Scenario, variant: str, trial: int) -> TrialResult:
-    """One trial of the scenario's kind; runs in a worker process."""
+    """One trial of the scenario's kind; runs in a worker process. Trial 0 of a
+    localization variant also renders the scene at its end."""
+    if scenario.kind == "localization":
+        from wbloc.localization import run_localization_trial
+
+        return run_localization_trial(scenario, variant, trial, snapshot=trial == 0)
     return run_coverage_trial(scenario, variant, trial)
 
 
@@ -84,6 +89,10 @@ class Results:
             arrays["path"] = result.path
         np.savez(tmp, **arrays)
         os.replace(tmp, self.parts / f"{name}.npz")
+        if result.image is not None:
+            from wbloc.render import save_image
+
+            save_image(result.image, self.out / f"touch-{name}.png")
 
     def gather_curves(self, scenario: Scenario) -> dict[str, np.ndarray]:
         """curves.npz: per variant a (trials x steps) array in trial order, and trial 0's path."""
@@ -99,7 +108,8 @@ class Results:
                             out[f"path/{v.name}"] = z["path"]
                     trials.append(t)
             if rows:
-                out[v.name] = np.stack(rows)
+                width = max(len(r) for r in rows)  # localization trials stop at the touch
+                out[v.name] = np.stack([np.pad(r, (0, width - len(r)), constant_values=np.nan) for r in rows])
                 out[f"trials/{v.name}"] = np.array(trials)
         np.savez(self.out / "curves.npz", **out)
         return out

@@ -7,7 +7,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from wbloc import control
+from wbloc import control, kernels
 from wbloc.agents import Agents
 from wbloc.config import bounded
 from wbloc.field import HeatField
@@ -38,8 +38,7 @@ class Tick(NamedTuple):
     q_dot: np.ndarray        # (n,) commanded joint rates [rad/s]
     positions: np.ndarray    # (N, d) agent positions the tick covered [m]
     ergodicity: float        # eq. 20, 1 before any coverage
-    twists: np.ndarray       # (B_active, 3|6) desired twist per active body (eq. 14)
-    body_weights: np.ndarray  # (B_active,) eq. 15
+    twists: np.ndarray       # (B_active, 3|6) desired twist per active body (eq. 14), unscaled
 
 
 class Explorer:
@@ -59,10 +58,43 @@ class Explorer:
         self._volumes = np.array([agents.bodies[b].volume for b in active_bodies])
         self._task_rows = [slice(0, robot.dim) if agents.bodies[b].is_point else slice(None)
                            for b in active_bodies]
+        self._fast = field.backend == "numba"
+        if self._fast:
+            self._prepare_fast()
+
+    def _prepare_fast(self) -> None:
+        """Constant arrays of the fused path (see kernels.agent_command)."""
+        d, g, lim = self.robot.dim, self.gains, self.robot.limits
+        k = d * (d + 1) // 2
+        bodies = self.agents.bodies
+        self._rows = np.array([d if bodies[b].is_point else k for b in self._active_bodies])
+        self._x3 = self.field.kernels.points3(np.zeros((len(self.agents), d)))  # 2-D: z preset
+        self._x = self._x3[:, :d]
+        self._wrench = np.empty((len(self._active_bodies), 6))
+        self._twist_cols = np.array([0, 1, 5] if d == 2 else range(6))
+        self._act_index = np.flatnonzero(self._act)
+        self._params = np.array([self.field.grid.cell, g.weighting == "local", g.moment_scale, d, g.damping,
+                                 g.speed, self.dt])
+        self._limits = np.stack([lim.lower, lim.upper, lim.velocity])
 
     def tick(self, q: np.ndarray) -> Tick:
         """Algorithm 1 once at configuration q: cover, diffuse, weigh, agree on q_dot."""
         states = self.robot.link_states(q, self._links, self._coms)
+        return self._tick_fast(q, states) if self._fast else self._tick_reference(q, states)
+
+    def _tick_fast(self, q: np.ndarray, states) -> Tick:
+        """The same tick through the fused kernels of :mod:`wbloc.kernels`."""
+        kernels.world_positions(states.rotation, states.origin, self.agents.owner, self.agents.local, self._x)
+        ergodicity = self.field.step_padded(self._x3)
+        fk = self.field.kernels
+        q_dot = kernels.agent_command(
+            self.field.u.reshape(fk.shape3), fk.lower, self._x3, self._act_index, self._act_owner, states.point,
+            self._active_bodies, states.jacobian, self._rows, self._volumes, self._twist_cols, self._params,
+            self._limits, np.asarray(q, dtype=float), self._wrench)
+        return Tick(q_dot, self._x.copy(), ergodicity, self._wrench[:, self._twist_cols])
+
+    def _tick_reference(self, q: np.ndarray, states) -> Tick:
+        """Algorithm 1 in plain numpy, one function per equation."""
         x = self.agents.world_positions(states)  # eq. 6
         ergodicity = self.field.step(x)  # eqs. 7-9, 1-5
         xa = x[self._act]
@@ -83,4 +115,4 @@ class Explorer:
         q_dot = control.consensus_velocity(tasks_j, tasks_v, weights, self.gains.damping)
         q_dot = control.cap_joint_speed(q_dot, self.robot.limits)
         q_dot = control.respect_position_limits(q, q_dot, self.dt, self.robot.limits)
-        return Tick(q_dot, x, ergodicity, twists, weights)
+        return Tick(q_dot, x, ergodicity, twists)

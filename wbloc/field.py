@@ -186,12 +186,16 @@ class HeatField:
         self._dct = DctHeatSolver(grid, alpha, beta, dt) if solver == "dct" else None
         self._n_sub = explicit_substeps(grid, alpha, dt)
         if backend == "numba":
-            self._k = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
+            self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
+            shape3 = self.kernels.shape3
+            self._u_next = np.zeros(grid.shape)  # the heat step's ping-pong partner of u
+            self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source)]
+            self._u3 = [self.u.reshape(shape3), self._u_next.reshape(shape3)]
 
     def step(self, points: np.ndarray) -> float:
         """Advance one tick with agents at ``points`` (N, d); returns the ergodicity."""
         if self.backend == "numba":
-            self._step_fast(points)
+            self.step_padded(self.kernels.points3(points))
         else:
             self._step_reference(points)
         return self.ergodicity
@@ -207,19 +211,23 @@ class HeatField:
         else:
             self.u = heat_step_explicit(g, self.u, self._source, self.alpha, self.beta, self.dt)
 
-    def _step_fast(self, points: np.ndarray) -> None:
-        k, g = self._k, self.grid
-        self.coverage_integral += k.stamp(self.coverage, points, self.dt)
-        inv_total = 1.0 / self.coverage_integral if self.coverage_integral > 0 else 0.0
-        sq = k.source(self.target, self.coverage, inv_total, self._source)  # sum of max(e, 0)^2
-        integral_sq = sq * g.cell_volume
+    def step_padded(self, points3: np.ndarray) -> float:
+        """The fast path's :meth:`step`, given points as (N, 3) (see FieldKernels.points3)."""
+        k, g = self.kernels, self.grid
+        cov3, p3, s3 = self._views3
+        explicit = self._dct is None
+        h = self.dt / self._n_sub
+        self.coverage_integral, integral_sq = kernels.field_step(
+            cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
+            self.coverage_integral, g.cell_volume, self.alpha * h / g.cell**2, self.beta * h, self._n_sub, explicit)
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial
         self._source_scale = scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-        if self._dct is not None:
-            self.u = self._dct.step(self.u, self._source * scale)
-        else:
-            h = self.dt / self._n_sub
-            self.u = k.diffuse(self.u, self._source, self.alpha * h / g.cell**2, self.beta * h * scale, self._n_sub)
+        if not explicit:
+            self.u[...] = self._dct.step(self.u, self._source * scale)
+        elif self._n_sub % 2:
+            self.u, self._u_next = self._u_next, self.u
+            self._u3.reverse()
+        return self.ergodicity
 
     @property
     def source(self) -> np.ndarray:
@@ -229,5 +237,5 @@ class HeatField:
     def sample(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Temperature u(x_i) and gradient grad u(x_i) at the points."""
         if self.backend == "numba":
-            return self._k.sample(self.u, points)
+            return self.kernels.sample(self.u, points)
         return sample_multilinear(self.grid, self.u, points)

@@ -17,14 +17,28 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 
 @_jit
-def _axis_factors(x, lower, cell, n, radius, f):
-    """exp(-eps2 d^2) factors of one axis into f[:hi-lo] (caller scales eps2 in); returns lo, hi."""
+def _axis_factors(x, lower, cell, n, radius, eps2, f):
+    """The footprint's factors exp(-eps2 d^2) along one axis into f[:hi-lo]; returns lo, hi, their sum.
+
+    Successive cells differ by cell in d, so f_{i+1} = f_i r_i with
+    r_{i+1} = r_i exp(-2 eps2 cell^2): two exponentials per axis.
+    """
     c = int(math.floor((x - lower) / cell))
     lo = max(0, c - radius)
     hi = min(n, c + radius + 1)
-    for i in range(lo, hi):
-        f[i - lo] = lower + (i + 0.5) * cell - x
-    return lo, hi
+    if lo >= hi:
+        return lo, hi, 0.0
+    d = lower + (lo + 0.5) * cell - x
+    value = math.exp(-eps2 * d * d)
+    ratio = math.exp(-eps2 * (2.0 * d * cell + cell * cell))
+    step = math.exp(-2.0 * eps2 * cell * cell)
+    total = 0.0
+    for i in range(hi - lo):
+        f[i] = value
+        total += value
+        value *= ratio
+        ratio *= step
+    return lo, hi, total
 
 
 @_jit
@@ -35,25 +49,15 @@ def _stamp(cov, lower, cell, pts, eps2, radius, weight):
     fz = np.empty(2 * radius + 1)
     total = 0.0
     for a in range(pts.shape[0]):
-        x0, x1 = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, fx)
-        y0, y1 = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, fy)
-        z0, z1 = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, fz)
+        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx)
+        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy)
+        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz)
         if x0 >= x1 or y0 >= y1 or z0 >= z1:
             continue
-        sx = sy = sz = 0.0
-        for i in range(x1 - x0):
-            fx[i] = weight * math.exp(-eps2 * fx[i] * fx[i])
-            sx += fx[i]
-        for j in range(y1 - y0):
-            fy[j] = math.exp(-eps2 * fy[j] * fy[j])
-            sy += fy[j]
-        for k in range(z1 - z0):
-            fz[k] = math.exp(-eps2 * fz[k] * fz[k])
-            sz += fz[k]
-        total += sx * sy * sz  # the footprint is separable, and so is its sum
+        total += weight * sx * sy * sz  # the footprint is separable, and so is its sum
         nk = z1 - z0
         for i in range(x0, x1):
-            wi = fx[i - x0]
+            wi = weight * fx[i - x0]
             for j in range(y0, y1):
                 wij = wi * fy[j - y0]
                 row = cov[i, j, z0:z1]
@@ -62,30 +66,42 @@ def _stamp(cov, lower, cell, pts, eps2, radius, weight):
     return total
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _source(p, cov, inv_total, out):
-    """out = max(p - cov * inv_total, 0)^2, returns its sum."""
-    acc = 0.0
-    pf, cf, of = p.ravel(), cov.ravel(), out.ravel()
-    for i in range(pf.size):
-        e = pf[i] - cf[i] * inv_total
-        v = max(e, 0.0) ** 2
-        of[i] = v
-        acc += v
-    return acc
+    """out = max(p - cov * inv_total, 0)^2, returns its sum.
+
+    Threads share the slabs along x; slab sums are added in order, so the
+    result does not depend on the thread count.
+    """
+    nx = p.shape[0]
+    partial = np.zeros(nx)
+    for i in numba.prange(nx):
+        acc = 0.0
+        ps, cs, os_ = p[i].ravel(), cov[i].ravel(), out[i].ravel()
+        for m in range(ps.size):
+            e = ps[m] - cs[m] * inv_total
+            v = e * e if e > 0.0 else 0.0
+            os_[m] = v
+            acc += v
+        partial[i] = acc
+    total = 0.0
+    for i in range(nx):
+        total += partial[i]
+    return total
 
 
-@_jit
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _diffuse(u, s, coef, gain, n_sub, tmp):
     """n_sub forward-Euler substeps of u += coef * lap(u) + gain * s, ghost-copy borders.
 
-    The result is in ``u`` for even n_sub, in ``tmp`` for odd.
+    The result is in ``u`` for even n_sub, in ``tmp`` for odd. Threads share
+    the slabs along x; every cell is computed the same way whatever their number.
     """
     nx, ny, nz = u.shape
-    a, b = u, tmp
     centre = 1.0 - 6.0 * coef
-    for _ in range(n_sub):
-        for i in range(nx):
+    for sub in range(n_sub):
+        a, b = (u, tmp) if sub % 2 == 0 else (tmp, u)
+        for i in numba.prange(nx):
             im = i - 1 if i > 0 else 0
             ip = i + 1 if i < nx - 1 else nx - 1
             for j in range(ny):
@@ -102,7 +118,6 @@ def _diffuse(u, s, coef, gain, n_sub, tmp):
                               + gain * sr[k])
                 e = nz - 1
                 out[e] = centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e]) + gain * sr[e]
-        a, b = b, a
 
 
 @_jit
@@ -157,7 +172,7 @@ def _sample(u, lower, cell, pts, val, grad):
 
 
 class FieldKernels:
-    """The fast path bound to one grid: 3-D views, padded points, scratch buffers."""
+    """The fast path's constants for one grid: the 3-D shape, padded points."""
 
     def __init__(self, grid: Grid, eps: float, radius: int):
         self.dim = grid.dim
@@ -166,10 +181,10 @@ class FieldKernels:
         self.cell = grid.cell
         self.eps2 = eps * eps
         self.radius = radius
-        self._tmp = np.zeros(self.shape3)  # ping-pong buffer of the heat step
         self._pad = 0.5 * grid.cell  # z of 2-D points: the centre of the single layer
 
-    def _points3(self, points: np.ndarray) -> np.ndarray:
+    def points3(self, points: np.ndarray) -> np.ndarray:
+        """Points as contiguous (N, 3): 2-D points sit in the middle of the single layer."""
         pts = np.asarray(points, dtype=float)
         if self.dim == 3:
             return np.ascontiguousarray(pts)
@@ -177,26 +192,133 @@ class FieldKernels:
         out[:, :2] = pts
         return out
 
-    def stamp(self, coverage: np.ndarray, points: np.ndarray, dt: float) -> float:
-        added = _stamp(coverage.reshape(self.shape3), self.lower, self.cell, self._points3(points),
-                       self.eps2, self.radius, dt)
-        return added * self.cell**self.dim
-
-    def source(self, p: np.ndarray, coverage: np.ndarray, inv_total: float, out: np.ndarray) -> float:
-        return _source(p, coverage, inv_total, out)
-
-    def diffuse(self, u: np.ndarray, s: np.ndarray, coef: float, gain: float, n_sub: int) -> np.ndarray:
-        """Returns the new temperature; ``u``'s buffer becomes scratch when they swap."""
-        u3 = u.reshape(self.shape3)
-        _diffuse(u3, s.reshape(self.shape3), coef, gain, n_sub, self._tmp)
-        if n_sub % 2 == 0:
-            return u
-        new, self._tmp = self._tmp, u3
-        return new.reshape(u.shape)
-
     def sample(self, u: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pts = self._points3(points)
+        pts = self.points3(points)
         val = np.empty(len(pts))
         grad = np.empty((len(pts), 3))
         _sample(u.reshape(self.shape3), self.lower, self.cell, pts, val, grad)
         return val, grad[:, : self.dim]
+
+
+@_jit
+def world_positions(rot, origin, owner, local, out):
+    """Eq. 6 for every agent: out_i = R_owner(i) p_i + t_owner(i)."""
+    d = local.shape[1]
+    for a in range(local.shape[0]):
+        b = owner[a]
+        for r in range(d):
+            acc = origin[b, r]
+            for c in range(d):
+                acc += rot[b, r, c] * local[a, c]
+            out[a, r] = acc
+
+
+@_jit
+def agent_command(u, grid_lower, pts, act_index, act_owner, coms, body_index, jac_all, rows, volumes, twist_cols,
+                  params, limits, q, wrench):
+    """Eqs. 10-19 for the active agents, then the speed and position limits; returns q_dot.
+
+    pts: (N, 3) all agents (2-D padded); act_index/act_owner: the active agents
+    and their active-body row; coms (B, d) and jac_all (B, k, n) per body of
+    the explorer, body_index the active ones; params = [cell, local weighting,
+    moment scale, dim, damping, speed, dt]; limits = [lower; upper; velocity].
+    ``wrench`` (B_active, 6) receives [F, s M] per active body.
+    Mirrors wbloc.control, the reference.
+    """
+    cell, local_weighting, moment_scale = params[0], params[1] > 0, params[2]
+    dim, damping, speed, dt = int(params[3]), params[4], params[5], params[6]
+    n_act, n_bodies = act_index.size, body_index.size
+    apts = np.empty((n_act, 3))
+    for a in range(n_act):
+        apts[a] = pts[act_index[a]]
+    val = np.empty(n_act)
+    grad = np.empty((n_act, 3))
+    _sample(u, grid_lower, cell, apts, val, grad)
+    total = np.zeros(n_bodies)
+    count = np.zeros(n_bodies)
+    for a in range(n_act):
+        total[act_owner[a]] += max(val[a], 0.0)
+        count[act_owner[a]] += 1.0
+    c3 = np.full((n_bodies, 3), apts[0, 2] if dim == 2 else 0.0)
+    for b in range(n_bodies):
+        for r in range(dim):
+            c3[b, r] = coms[body_index[b], r]
+    wrench[:] = 0.0
+    for a in range(n_act):
+        b = act_owner[a]
+        if local_weighting:
+            w = max(val[a], 0.0) / total[b] if total[b] > 0 else 0.0
+        else:
+            w = 1.0 / count[b]
+        fx, fy, fz = w * grad[a, 0], w * grad[a, 1], w * grad[a, 2]
+        rx, ry, rz = apts[a, 0] - c3[b, 0], apts[a, 1] - c3[b, 1], apts[a, 2] - c3[b, 2]
+        wrench[b, 0] += fx
+        wrench[b, 1] += fy
+        wrench[b, 2] += fz
+        wrench[b, 3] += moment_scale * (ry * fz - rz * fy)
+        wrench[b, 4] += moment_scale * (rz * fx - rx * fz)
+        wrench[b, 5] += moment_scale * (rx * fy - ry * fx)
+    return _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damping, speed, limits, q, dt)
+
+
+@_jit
+def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damping, speed, limits, q, dt):
+    n_bodies, n = body_index.size, q.size
+    top = 0.0
+    for b in range(n_bodies):
+        s = 0.0
+        for r in range(dim):
+            s += wrench[b, twist_cols[r]] ** 2
+        top = max(top, math.sqrt(s))
+    scale = speed / top if top > 0 else 1.0
+    weights = np.empty(n_bodies)
+    for b in range(n_bodies):
+        Jb = jac_all[body_index[b], : rows[b]]
+        weights[b] = volumes[b] * math.sqrt(max(np.linalg.det(Jb @ Jb.T), 0.0))
+    wsum = weights.sum()
+    q_dot = np.zeros(n)
+    if not wsum > 0:
+        return q_dot
+    m = 0
+    for b in range(n_bodies):
+        m += rows[b]
+    A = np.empty((m, n))
+    rhs = np.empty(m)
+    i = 0
+    for b in range(n_bodies):
+        rw = math.sqrt(weights[b] / wsum)
+        for r in range(rows[b]):
+            A[i] = rw * jac_all[body_index[b], r]
+            rhs[i] = rw * scale * wrench[b, twist_cols[r]]
+            i += 1
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    proj = U.T @ rhs
+    for j in range(sv.size):
+        if sv[0] > 0 and sv[j] > sv[0] * 1e-12:
+            q_dot += Vt[j] * (sv[j] / (sv[j] ** 2 + damping**2) * proj[j])
+    ratio = 0.0
+    for j in range(n):
+        ratio = max(ratio, abs(q_dot[j]) / limits[2, j])
+    if ratio > 1.0:
+        q_dot /= ratio
+    for j in range(n):
+        q_dot[j] = min(max(q_dot[j], (limits[0, j] - q[j]) / dt), (limits[1, j] - q[j]) / dt)
+    return q_dot
+
+
+@_jit
+def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
+               n_sub, explicit):
+    """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
+
+    Returns the coverage integral after the tick and the integral of
+    max(e, 0)^2; with ``explicit`` the new temperature is in u (even n_sub)
+    or tmp (odd), as in _diffuse.
+    """
+    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt) * cell_volume
+    inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
+    integral_sq = _source(p, cov, inv_total, s) * cell_volume
+    if explicit:
+        scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
+        _diffuse(u, s, coef, beta_h * scale, n_sub, tmp)
+    return cov_integral, integral_sq

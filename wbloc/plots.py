@@ -32,8 +32,8 @@ def metric_curves(curves: dict[str, np.ndarray], variants: list[str], dt: float,
     for name in variants:
         if name not in curves:
             continue
-        c = curves[name]
-        mean, std = c.mean(axis=0), c.std(axis=0)
+        c = curves[name]  # localization trials end early: NaN past their end
+        mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
         steps = np.arange(1, c.shape[1] + 1)
         ax.plot(steps, mean, label=f"{name} (n={len(c)})", lw=1.4)
         ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
@@ -60,7 +60,7 @@ def planar_trajectories(scenario: Scenario, target: np.ndarray, paths: dict[str,
         ax.imshow(target.T, origin="lower", extent=extent, cmap="Greys")
         colours = plt.cm.viridis(np.linspace(0, 1, xs.shape[1]))
         for i in range(xs.shape[1]):
-            ax.plot(xs[:, i, 0], xs[:, i, 1], lw=0.5, color=colours[i], alpha=0.8)
+            ax.plot(xs[:, i, 0], xs[:, i, 1], lw=1.2 if xs.shape[1] == 1 else 0.5, color=colours[i], alpha=0.8)
         for k, idx in enumerate(np.linspace(0, len(q_path) - 1, snapshots).astype(int)):
             _, joints = robot.joints(q_path[idx])
             ax.plot(joints[:, 0], joints[:, 1], "--", lw=0.8,
@@ -70,4 +70,40 @@ def planar_trajectories(scenario: Scenario, target: np.ndarray, paths: dict[str,
         ax.set_aspect("equal")
         ax.grid(False)
         ax.set_title(name)
+    return _save(fig, stem)
+
+
+def survival(summary: dict, stem: Path) -> list[Path]:
+    """Kaplan-Meier curves of time-to-touch (unfound trials censored at the budget), 95 % bands."""
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    budget = summary["budget_s"]
+    for name, v in summary["variants"].items():
+        t = np.concatenate([[0.0], v["km_times"], [budget]])
+        s = np.concatenate([[1.0], v["km_survival"], [v["km_survival"][-1] if v["km_survival"] else 1.0]])
+        (line,) = ax.step(t, s, where="post", label=f"{name} ({v['found']}/{v['trials']} found)")
+        if v["km_times"]:
+            lo = np.array([np.nan if x is None else x for x in v["km_lower"]], dtype=float)
+            hi = np.array([np.nan if x is None else x for x in v["km_upper"]], dtype=float)
+            ax.fill_between(v["km_times"], lo, hi, step="post", alpha=0.15, color=line.get_color())
+    ax.set_xlabel("robot time [s]")
+    ax.set_ylabel("P(ball not yet touched)")
+    ax.set_xlim(0, budget)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{summary['scenario']}: time to touch ({summary['detector']} detector)")
+    ax.legend(frameon=False)
+    return _save(fig, stem)
+
+
+def touch_times(records: list[dict], variants: list[str], budget: float, stem: Path) -> list[Path]:
+    """Distribution of time-to-touch over found trials, one box and strip per variant."""
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    data = [[r["time_s"] for r in records if r["variant"] == v and r.get("found")] for v in variants]
+    ax.boxplot([d if d else [np.nan] for d in data], showfliers=False)
+    ax.set_xticks(range(1, len(variants) + 1), variants)
+    rng = np.random.default_rng(0)
+    for k, d in enumerate(data, start=1):
+        ax.scatter(k + rng.uniform(-0.15, 0.15, len(d)), d, s=6, alpha=0.5)
+    ax.set_ylabel("time to touch [s]")
+    ax.set_yscale("log")
+    ax.set_title(f"found trials (budget {budget:g} s)")
     return _save(fig, stem)

@@ -83,15 +83,14 @@ def agents_figure(
 
 def render_scene(
     client: BulletClient,
-    path: str | Path,
     target: Sequence[float] = (0.4, 0.0, 0.4),
     distance: float = 1.6,
     yaw: float = 45.0,
     pitch: float = -25.0,
     size: tuple[int, int] = (640, 480),
     fov: float = 50.0,
-) -> Path:
-    """Save a TinyRenderer camera image of the client's scene as a PNG.
+) -> np.ndarray:
+    """A TinyRenderer camera image (height, width, 3) uint8 of the client's scene, headless.
 
     The camera looks at ``target`` [m] from ``distance`` [m] at ``yaw`` and
     ``pitch`` [deg] (z up), with a vertical field of view ``fov`` [deg];
@@ -112,7 +111,11 @@ def render_scene(
     _, _, rgba, _, _ = client.getCameraImage(
         width, height, view, projection, shadow=1, renderer=pybullet.ER_TINY_RENDERER
     )
-    image = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+    return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+
+def save_image(image: np.ndarray, path: str | Path) -> Path:
+    """Write an RGB image array as PNG."""
     path = Path(path)
     Image.fromarray(image).save(path)
     return path

@@ -23,6 +23,7 @@ class TrialResult:
     record: dict
     curve: np.ndarray  # (steps,) ergodicity after each tick
     path: np.ndarray   # (steps + 1, n) joint configurations
+    image: np.ndarray | None = None  # a rendered picture of the end of the trial
 
 
 def trial_seed(root_seed: int, trial: int) -> int:

@@ -23,6 +23,7 @@ import pybullet_data
 import trimesh
 from pybullet_utils.bullet_client import BulletClient
 
+from wbloc.bullet import connect
 from wbloc.robots.base import JointLimits, LinkStates
 
 URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
@@ -76,7 +77,7 @@ class Panda:
     ) -> None:
         self._owns_client = client is None
         self._closed = False
-        self.client = BulletClient(pybullet.DIRECT) if client is None else client
+        self.client = connect() if client is None else client
         self.base_position = np.asarray(base_position, dtype=float)
         self.body_id = self.client.loadURDF(
             str(URDF_PATH), basePosition=self.base_position.tolist(), useFixedBase=True

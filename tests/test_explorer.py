@@ -1,0 +1,40 @@
+"""The explorer's fused fast path against the numpy reference, on both robots."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from wbloc import rigs
+from wbloc.scenario import SCENARIO_DIR, load
+from wbloc.trial import make_explorer, trial_seed
+
+
+@pytest.mark.parametrize("scenario_name,variant", [
+    ("planar_x", "active"), ("planar_x", "passive"), ("planar_gmm", "single"),
+    ("cube_kinematic", "links5-7"), ("cube_kinematic", "ee"), ("cube_kinematic", "links5-7-passive"),
+])
+@pytest.mark.parametrize("weighting", ["local", "uniform"])
+def test_fast_tick_equals_reference_tick(scenario_name, variant, weighting) -> None:
+    base = load(SCENARIO_DIR / f"{scenario_name}.toml")
+    base = replace(base, control=replace(base.control, weighting=weighting))
+    paths = []
+    for backend in ("numba", "numpy"):
+        s = replace(base, field=replace(base.field, backend=backend))
+        robot = rigs.make_robot(s.robot)
+        explorer = make_explorer(s, robot, variant)
+        q = rigs.initial_configuration(robot, explorer.field.grid, np.random.default_rng(trial_seed(0, 1)))
+        ticks = []
+        for _ in range(8):
+            tick = explorer.tick(q)
+            ticks.append(tick)
+            q = q + tick.q_dot * s.run.dt
+        getattr(robot, "close", lambda: None)()
+        paths.append(ticks)
+    for fast, ref in zip(*paths):
+        np.testing.assert_allclose(fast.positions, ref.positions, atol=1e-12)
+        np.testing.assert_allclose(fast.twists, ref.twists, rtol=1e-8, atol=1e-10 * np.abs(ref.twists).max())
+        # the damped solve amplifies round-off by its condition number
+        np.testing.assert_allclose(fast.q_dot, ref.q_dot, rtol=0, atol=1e-5 * np.abs(ref.q_dot).max())
+        assert fast.ergodicity == pytest.approx(ref.ergodicity, rel=1e-10)
+    assert np.abs(paths[0][-1].q_dot).max() > 1e-3  # the arm does move

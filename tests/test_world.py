@@ -1,0 +1,120 @@
+"""The PyBullet world: time keeping, velocity control within limits, held balls."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from wbloc.scenario import BallConfig, WorldConfig
+from wbloc.world import World
+
+Q_READY = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])  # [rad] arm raised, hand 0.48 m up
+
+
+@pytest.fixture
+def world() -> Iterator[World]:
+    with World() as w:
+        w.reset_arm(Q_READY)
+        yield w
+
+
+def test_world_has_gravity_floor_and_the_panda(world: World) -> None:
+    assert world.client.getPhysicsEngineParameters()["gravityAccelerationZ"] == pytest.approx(-9.81)
+    assert world.client.getPhysicsEngineParameters()["fixedTimeStep"] == pytest.approx(1 / 240)
+    assert world.client.getNumBodies() == 2
+    assert world.panda.client is world.client
+    assert world.link_names[4] == "panda_link5" and world.link_names[8] == "panda_hand"
+    assert world.link_names[-1] == "panda_link0"
+
+
+def test_from_config_takes_the_physics_rate() -> None:
+    with World.from_config(WorldConfig(physics_hz=500.0)) as w:
+        assert w.dt_physics == pytest.approx(1 / 500)
+        assert w.client.getPhysicsEngineParameters()["fixedTimeStep"] == pytest.approx(1 / 500)
+
+
+def test_ticks_average_the_control_period(world: World) -> None:
+    steps = [world.tick() for _ in range(50)]  # 1/50 s ticks at 240 Hz: 4.8 steps each
+    assert set(steps) == {4, 5}
+    assert sum(steps) == 240
+    assert world.time_s == pytest.approx(1.0)
+    for k in range(1, 51):
+        assert abs(sum(steps[:k]) / 240 - k * world.control_dt) <= 0.5 / 240
+
+
+def test_reset_arm_teleports_at_rest(world: World) -> None:
+    world.command(np.full(7, 0.5))
+    world.step(20)
+    q_new = Q_READY + 0.1
+    world.reset_arm(q_new)
+    q, qd, _ = world.joint_state()
+    np.testing.assert_allclose(q, q_new, atol=1e-12)
+    np.testing.assert_array_equal(qd, np.zeros(7))
+    world.step(5)  # held still by the motors afterwards
+    np.testing.assert_allclose(world.joint_state()[0], q_new, atol=1e-3)
+
+
+def test_commanded_velocities_are_tracked(world: World) -> None:
+    q_dot = np.array([0.3, -0.2, 0.4, 0.3, -0.5, 0.4, 1.0])
+    for _ in range(25):
+        np.testing.assert_array_equal(world.command(q_dot), q_dot)
+        world.tick()
+        np.testing.assert_allclose(world.joint_state()[1], q_dot, atol=1e-2)
+
+
+def test_commands_are_clipped_to_the_velocity_limits(world: World) -> None:
+    limit = world.panda.limits.velocity
+    signs = np.array([1, -1, 1, 1, -1, 1, -1])
+    sent = world.command(10.0 * signs)
+    np.testing.assert_array_equal(sent, limit * signs)
+    for _ in range(8):  # joint 2 lifts the arm at its 87 N m effort limit for 0.1 s
+        world.command(10.0 * signs)
+        world.tick()
+    np.testing.assert_allclose(world.joint_state()[1], limit * signs, rtol=1e-2)
+
+
+def test_joints_stop_at_the_limits(world: World) -> None:
+    limits = world.panda.limits
+    hard_lower, hard_upper = world.panda.hard_limits
+    q_dot = 10.0 * np.array([1, 0, -1, 1, 1, -1, 1])  # full speed into 6 limits
+    reached = np.zeros(7, dtype=bool)
+    for _ in range(150):  # 3 s
+        world.command(q_dot)
+        world.tick()
+        q = world.joint_state()[0]
+        assert np.all(q <= limits.upper + 1e-2) and np.all(q >= limits.lower - 1e-2)
+        assert np.all(q < hard_upper) and np.all(q > hard_lower)
+        reached |= (q > limits.upper - 1e-3) | (q < limits.lower + 1e-3)
+    assert reached.sum() == 6  # every driven joint got to its limit and stopped there
+
+
+def test_dynamic_ball_is_held_in_place_until_touched(world: World) -> None:
+    ball = world.add_ball_config(BallConfig(dynamic=True), position=(0.0, 0.6, 0.3))
+    assert world.client.getDynamicsInfo(ball, -1)[0] == pytest.approx(0.057)
+    start = world.ball_position(ball)
+    world.step(480)  # 2 s
+    assert np.linalg.norm(world.ball_position(ball) - start) < 1e-3
+    world.client.resetBaseVelocity(ball, [0.1, 0.0, 0.0])  # a push moves it
+    world.step(240)
+    assert world.ball_position(ball)[0] - start[0] > 0.05
+
+
+def test_static_ball_has_no_mass_and_stays(world: World) -> None:
+    ball = world.add_ball((0.0, 0.6, 0.3), 0.0335, 0.057, dynamic=False)
+    assert world.client.getDynamicsInfo(ball, -1)[0] == 0.0
+    world.step(240)
+    np.testing.assert_allclose(world.ball_position(ball), [0.0, 0.6, 0.3])
+
+
+def test_same_commands_give_the_same_motion() -> None:
+    finals = []
+    for _ in range(2):
+        with World() as w:
+            w.reset_arm(Q_READY)
+            for k in range(30):
+                w.command(np.sin(0.3 * k + np.arange(7)))
+                w.tick()
+            finals.append(np.concatenate(w.joint_state()))
+    np.testing.assert_array_equal(finals[0], finals[1])

@@ -1,0 +1,36 @@
+"""Opening PyBullet clients: DIRECT by default, without the banner on stdout.
+
+PyBullet prints ``argv[0]=`` to the C-level stdout when a client connects,
+which would corrupt machine-readable output (``wbloc bench --json``); the
+connection is made with file descriptor 1 pointed at /dev/null.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from contextlib import contextmanager
+from typing import Iterator
+
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+
+@contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def connect(gui: bool = False) -> BulletClient:
+    """A new client: DIRECT (headless) unless ``gui``."""
+    with _c_stdout_silenced():
+        return BulletClient(pybullet.GUI if gui else pybullet.DIRECT)

@@ -1,0 +1,229 @@
+"""Touch detection between the robot and the hidden ball.
+
+Two detectors with one interface: each watches every physics step of its
+:class:`~wbloc.world.World` (it registers itself as a step observer) and
+:meth:`check` returns the *first* touch seen since it was made or
+:meth:`reset`, or None.
+
+- :class:`ContactDetector`: ground truth, PyBullet's contact points between
+  robot and ball.
+- :class:`TorqueDetector`: what the real robot can sense, a joint-torque
+  residual against the rigid-body model (the paper's real-world experiment,
+  §IV-B, registers contact with the Panda's joint torque sensors).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from wbloc.scenario import DetectorConfig
+from wbloc.world import DOF_JOINTS, World
+
+# Fields of a getContactPoints row.
+_LINK_A, _POSITION_ON_A, _NORMAL_ON_B, _DISTANCE, _NORMAL_FORCE = 3, 5, 7, 8, 9
+_N_ARM = 7
+
+
+class Touch(NamedTuple):
+    """A detected touch.
+
+    time_s: robot time of the physics step that showed it [s].
+    link:   URDF name of the robot link touching (``panda_link6``, ``panda_hand``...),
+            None if not known.
+    body:   paper link number 1..7 holding that link (0 = the base), None if not known.
+    point:  (3,) contact point on the robot in the world [m], None if not known.
+    normal: (3,) unit contact normal in the world, from the other body towards
+            the robot, None if not known.
+    on_ball: whether the ball was among the bodies in contact.
+    """
+
+    time_s: float
+    link: str | None
+    body: int | None
+    point: np.ndarray | None
+    normal: np.ndarray | None
+    on_ball: bool
+
+
+def _touching(points: Sequence[tuple]) -> list[tuple]:
+    """Contact points of real contact: PyBullet also reports points up to its 1 mm margin early."""
+    return [p for p in points if p[_DISTANCE] <= 0.0 or p[_NORMAL_FORCE] > 0.0]
+
+
+def _touch_at(world: World, time_s: float, points: list[tuple], on_ball: bool) -> Touch:
+    """The touch at the deepest of ``points`` (robot as body A)."""
+    deepest = min(points, key=lambda p: p[_DISTANCE])
+    index = deepest[_LINK_A]
+    return Touch(
+        time_s=time_s,
+        link=world.link_names[index],
+        body=world.panda.body_of(index),
+        point=np.array(deepest[_POSITION_ON_A]),
+        normal=np.array(deepest[_NORMAL_ON_B]),
+        on_ball=on_ball,
+    )
+
+
+class ContactDetector:
+    """Ground truth: a touch when PyBullet has a robot-ball contact point with
+    distance <= 0 or a normal force > 0, checked after every physics step."""
+
+    def __init__(self, world: World, ball_id: int) -> None:
+        self.world = world
+        self.ball_id = ball_id
+        self._contacts = world.client.getContactPoints
+        self._touch: Touch | None = None
+        world.add_observer(self)
+
+    def reset(self) -> None:
+        """Forget the touch seen so far."""
+        self._touch = None
+
+    def before_step(self) -> None:
+        """Nothing to record before a step."""
+
+    def after_step(self) -> None:
+        if self._touch is None:
+            self._touch = self._current()
+
+    def _current(self) -> Touch | None:
+        points = _touching(self._contacts(self.world.robot_id, self.ball_id))
+        return _touch_at(self.world, self.world.time_s, points, True) if points else None
+
+    def check(self, fresh: bool = False) -> Touch | None:
+        """The first touch so far, or None.
+
+        fresh: also look at the current configuration after running collision
+        detection, for kinematic mode (after a teleport, contact points are
+        stale until the next physics step or ``performCollisionDetection``).
+        """
+        if self._touch is None and fresh:
+            self.world.client.performCollisionDetection()
+            self._touch = self._current()
+        return self._touch
+
+
+class TorqueDetector:
+    """Joint-torque residual r = tau_measured - ID(q, q_dot, q_ddot) against PyBullet's
+    inverse dynamics, flagged when |r_j| > threshold_j for any arm joint j.
+
+    The model is evaluated at the state from *before* each physics step, with
+    the acceleration the step produced, (q_dot_after - q_dot_before) / dt, and
+    tau_measured is the motor torque applied during the step plus Gaussian
+    sensor noise of std ``noise_std`` [N m] drawn from ``rng``. In free motion
+    r is then only integration round-off (the semi-implicit Euler step is
+    inverted exactly); any external force shows up in the very step it acts.
+    Needs dynamic simulation: the arm under velocity control, physics stepped.
+
+    Torques do not say where the robot was touched. The ``link``, ``point`` and
+    ``normal`` of the reported touch are *attribution from simulation*: the
+    deepest contact point of the robot at that step (with the ball if it is in
+    contact, else with any other body), or None if PyBullet shows no contact.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        thresholds: Sequence[float] | np.ndarray,
+        noise_std: float = 0.0,
+        rng: np.random.Generator | None = None,
+        ball_id: int | None = None,
+    ) -> None:
+        self.thresholds = np.broadcast_to(np.asarray(thresholds, dtype=float), (_N_ARM,)).copy()
+        if np.any(self.thresholds <= 0) or noise_std < 0:
+            raise ValueError("thresholds must be > 0 and noise_std >= 0")
+        if noise_std > 0 and rng is None:
+            raise ValueError("noise_std > 0 needs an rng")
+        self.world = world
+        self.noise_std = noise_std
+        self.rng = rng
+        self.ball_id = ball_id
+        self._thresholds = self.thresholds.tolist()
+        self._residual = [0.0] * _N_ARM
+        self._peak = [0.0] * _N_ARM
+        self._robot = world.robot_id
+        self._dt = world.dt_physics
+        self._states = world.client.getJointStates
+        self._inverse_dynamics = world.client.calculateInverseDynamics
+        self._contacts = world.client.getContactPoints
+        self._q_prev: list[float] = []
+        self._qd_prev: list[float] = []
+        self._touch: Touch | None = None
+        world.add_observer(self)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """(7,) residual at the last physics step [N m]."""
+        return np.array(self._residual)
+
+    @property
+    def peak(self) -> np.ndarray:
+        """(7,) largest |residual| per joint until the first touch [N m]."""
+        return np.array(self._peak)
+
+    def reset(self) -> None:
+        """Forget the touch and the peak residual seen so far."""
+        self._touch = None
+        self._peak = [0.0] * _N_ARM
+
+    def before_step(self) -> None:
+        if self._touch is None:
+            states = self._states(self._robot, DOF_JOINTS)
+            self._q_prev = [s[0] for s in states]
+            self._qd_prev = [s[1] for s in states]
+
+    def after_step(self) -> None:
+        # Plain Python on 7-vectors: several times faster than numpy at this size.
+        if self._touch is not None:
+            return
+        states = self._states(self._robot, DOF_JOINTS)
+        qdd = [(s[1] - v) / self._dt for s, v in zip(states, self._qd_prev)]
+        model = self._inverse_dynamics(self._robot, self._q_prev, self._qd_prev, qdd)
+        tau = [s[3] for s in states[:_N_ARM]]
+        if self.noise_std > 0:
+            tau = [t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist())]
+        self._residual = residual = [t - m for t, m in zip(tau, model)]
+        self._peak = [max(p, abs(r)) for p, r in zip(self._peak, residual)]
+        if any(abs(r) > h for r, h in zip(residual, self._thresholds)):
+            self._touch = self._attribute()
+
+    def _attribute(self) -> Touch:
+        """The touch now, located from the simulation's contact points."""
+        points = _touching(self._contacts(bodyA=self._robot))
+        on_ball = [p for p in points if p[2] == self.ball_id]
+        if on_ball or points:
+            return _touch_at(self.world, self.world.time_s, on_ball or points, bool(on_ball))
+        return Touch(self.world.time_s, None, None, None, None, False)
+
+    def check(self) -> Touch | None:
+        """The first touch so far, or None."""
+        return self._touch
+
+
+def make_detector(
+    world: World, config: DetectorConfig, ball_id: int, rng: np.random.Generator | None = None
+) -> ContactDetector | TorqueDetector:
+    """The detector a scenario's ``[detector]`` section asks for; ``rng`` draws the torque noise."""
+    if config.kind == "contact":
+        return ContactDetector(world, ball_id)
+    return TorqueDetector(world, config.thresholds(), config.noise_std, rng, ball_id)
+
+
+def other_collisions(world: World, ball_id: int, check_self: bool = True) -> list[str]:
+    """What the robot touches now besides the ball: ``"floor"``, ``"self"`` (two
+    non-adjacent bodies overlapping, :meth:`Panda.self_collision`, the costly part,
+    skipped unless ``check_self``), or other bodies' names; each label at most
+    once. Reads the last physics step's contacts."""
+    found: list[str] = []
+    for point in _touching(world.client.getContactPoints(bodyA=world.robot_id)):
+        other = point[2]
+        if other in (ball_id, world.robot_id):
+            continue
+        label = "floor" if other == world.floor_id else world.client.getBodyInfo(other)[1].decode()
+        if label not in found:
+            found.append(label)
+    if check_self and world.panda.self_collision():
+        found.append("self")
+    return found

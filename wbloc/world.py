@@ -1,0 +1,262 @@
+"""The PyBullet scene of a localization trial: floor, fixed-base Panda, hidden ball.
+
+One :class:`World` owns one PyBullet client. Robot time advances only through
+:meth:`World.step` (physics steps) and :meth:`World.tick` (one control tick of
+``control_dt``, made of a whole number of physics steps whose mean length is
+exactly ``control_dt``). Objects registered with :meth:`World.add_observer`
+are called around every physics step; the touch detectors of
+:mod:`wbloc.contact` use this to see every step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, Sequence
+
+import numpy as np
+import pybullet
+import pybullet_data
+
+from wbloc.bullet import connect
+from wbloc.robots.panda import ARM_JOINTS, FINGER_JOINTS, Panda
+from wbloc.scenario import BallConfig, WorldConfig
+
+GRAVITY = 9.81  # [m/s^2]
+PLANE_URDF = Path(pybullet_data.getDataPath()) / "plane.urdf"
+DOF_JOINTS = ARM_JOINTS + FINGER_JOINTS  # the 9 movable joints, in PyBullet's DoF order
+
+
+class StepObserver(Protocol):
+    """Something called around every physics step."""
+
+    def before_step(self) -> None: ...
+
+    def after_step(self) -> None: ...
+
+
+class World:
+    """Floor, fixed-base Panda and balls in one PyBullet client, with gravity.
+
+    physics_hz: physics rate [Hz]; control_dt: control tick [s] used by
+    :meth:`command` (joint-limit look-ahead) and :meth:`tick`.
+    base_position: world position of ``panda_link0`` [m]; the floor is the
+    plane z = base_position[2].
+    """
+
+    def __init__(
+        self,
+        physics_hz: float = 240.0,
+        gui: bool = False,
+        base_position: Sequence[float] = (0.0, 0.0, 0.0),
+        control_dt: float = 0.02,
+    ) -> None:
+        if physics_hz <= 0 or control_dt <= 0:
+            raise ValueError("physics_hz and control_dt must be > 0")
+        self.client = connect(gui)
+        self._closed = False
+        self.dt_physics = 1.0 / physics_hz
+        self.control_dt = control_dt
+        self.client.setGravity(0.0, 0.0, -GRAVITY)
+        self.client.setTimeStep(self.dt_physics)
+        self.floor_id = self.client.loadURDF(
+            str(PLANE_URDF), basePosition=list(base_position), useFixedBase=True
+        )
+        self.panda = Panda(self.client, base_position)
+        self.robot_id = self.panda.body_id
+        n_links = self.client.getNumJoints(self.robot_id)
+        #: URDF link name of each PyBullet link index of the robot, -1 (the base) last.
+        self.link_names = [self.client.getJointInfo(self.robot_id, j)[12].decode() for j in range(n_links)]
+        self.link_names.append(self.client.getBodyInfo(self.robot_id)[0].decode())
+        # PyBullet damps every multibody link's velocity (0.04 by default), a drag that
+        # inverse dynamics does not model: about 0.1 N m of residual at 1.5 rad/s.
+        for index in range(-1, n_links):
+            self.client.changeDynamics(self.robot_id, index, linearDamping=0.0, angularDamping=0.0)
+        self._observers: list[StepObserver] = []
+        self._held: list[tuple[int, list[float]]] = []  # (ball id, upward force [N])
+        self._steps = 0
+        self._ticks = 0
+        self._kinematic_s = 0.0  # [s] of robot time spent in kinematic ticks
+        self._q_lower = self.panda.limits.lower
+        self._q_upper = self.panda.limits.upper
+        self._qd_max = self.panda.limits.velocity
+        self._forces = self.panda.effort_limits.tolist()
+        # Bound client methods: BulletClient builds a new partial on every attribute access.
+        self._step_simulation = self.client.stepSimulation
+        self._apply_force = self.client.applyExternalForce
+        self._base_pose = self.client.getBasePositionAndOrientation
+        self._get_joint_states = self.client.getJointStates
+        self._motor_array = self.client.setJointMotorControlArray
+        self.command(np.zeros(len(ARM_JOINTS)))
+
+    @classmethod
+    def from_config(
+        cls, config: WorldConfig, base_position: Sequence[float] = (0.0, 0.0, 0.0), control_dt: float = 0.02
+    ) -> World:
+        """A world with the physics rate and display of a scenario's ``[world]`` section."""
+        return cls(config.physics_hz, config.gui, base_position, control_dt)
+
+    # ----------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        if not self._closed:
+            self.client.disconnect()
+            self._closed = True
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # -------------------------------------------------------------------- time
+    @property
+    def time_s(self) -> float:
+        """Robot time [s]: physics steps taken times their length, plus kinematic ticks."""
+        return self._steps * self.dt_physics + self._kinematic_s
+
+    def _steps_in_tick(self, tick: int) -> int:
+        """Physics steps making up control tick ``tick`` (0-based), so that ticks average ``control_dt``."""
+        per_tick = self.control_dt / self.dt_physics
+        return round((tick + 1) * per_tick) - round(tick * per_tick)
+
+    def add_observer(self, observer: StepObserver) -> None:
+        """Call ``observer.before_step()`` and ``.after_step()`` around every physics step."""
+        self._observers.append(observer)
+
+    def remove_observer(self, observer: StepObserver) -> None:
+        """Stop calling ``observer``."""
+        self._observers.remove(observer)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps, holding dynamic balls and calling the observers."""
+        observers, held = self._observers, self._held
+        apply_force, base_pose = self._apply_force, self._base_pose
+        for _ in range(n):
+            for observer in observers:
+                observer.before_step()
+            for body_id, force in held:
+                # Forces are cleared after every step: reapply, in the world frame at the centre.
+                apply_force(body_id, -1, force, base_pose(body_id)[0], pybullet.WORLD_FRAME)
+            self._step_simulation()
+            self._steps += 1
+            for observer in observers:
+                observer.after_step()
+
+    def tick(self) -> int:
+        """Advance one control tick (about ``control_dt``); returns the number of physics steps taken.
+
+        With a non-integer ratio control_dt / dt_physics the ticks alternate
+        between the two nearest whole numbers of steps (4.8 -> 5, 5, 5, 5, 4),
+        so robot time after k ticks is k * control_dt to within half a step.
+        """
+        n = self._steps_in_tick(self._ticks)
+        self.step(n)
+        self._ticks += 1
+        return n
+
+    def kinematic_tick(self, q: np.ndarray) -> None:
+        """Kinematic mode: teleport the arm to ``q`` and advance robot time by
+        ``control_dt`` without physics (check contacts with a fresh collision pass)."""
+        self.reset_arm(q)
+        self._kinematic_s += self.control_dt
+
+    # ------------------------------------------------------------------- balls
+    def add_ball(self, position: Sequence[float], radius: float, mass: float, dynamic: bool) -> int:
+        """Add a sphere of ``radius`` [m] centred at ``position`` [m]; returns its body id.
+
+        Static: a mass-0 (immovable) body. Dynamic: a body of ``mass`` [kg] under
+        an upward external force m g reapplied before every physics step, so it
+        floats in place until touched; after a touch it moves freely (weightless,
+        with PyBullet's default damping).
+        """
+        if radius <= 0 or (dynamic and mass <= 0):
+            raise ValueError("need radius > 0, and mass > 0 for a dynamic ball")
+        shape = self.client.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius)
+        visual = self.client.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=[0.8, 0.9, 0.2, 1])
+        body_mass = mass if dynamic else 0.0
+        body_id = self.client.createMultiBody(
+            baseMass=body_mass, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
+            basePosition=list(position),
+        )
+        if dynamic:
+            self._held.append((body_id, [0.0, 0.0, body_mass * GRAVITY]))
+        return body_id
+
+    def add_ball_config(self, config: BallConfig, position: Sequence[float] | None = None) -> int:
+        """Add the ball of a scenario's ``[ball]`` section at ``position`` (default: its own)."""
+        where = config.position if position is None else position
+        if where is None:
+            raise ValueError("ball position: the config has none, pass one")
+        return self.add_ball(where, config.radius, config.mass, config.dynamic)
+
+    def add_outline(self, lower: Sequence[float], upper: Sequence[float], width: float = 0.003) -> None:
+        """Draw the edges of the box [lower, upper] as thin visual-only bars (no collision)."""
+        lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        centre, size = (lo + hi) / 2, hi - lo
+        for axis in range(3):
+            half = np.full(3, width / 2)
+            half[axis] = size[axis] / 2
+            visual = self.client.createVisualShape(pybullet.GEOM_BOX, halfExtents=half.tolist(),
+                                                   rgbaColor=[0.85, 0.1, 0.1, 1])
+            others = [a for a in range(3) if a != axis]
+            for sa in (-1, 1):
+                for sb in (-1, 1):
+                    pos = centre.copy()
+                    pos[others[0]] += sa * size[others[0]] / 2
+                    pos[others[1]] += sb * size[others[1]] / 2
+                    self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1,
+                                                baseVisualShapeIndex=visual, basePosition=pos.tolist())
+
+    def ball_position(self, body_id: int) -> np.ndarray:
+        """(3,) world position of a ball's centre [m]."""
+        return np.array(self.client.getBasePositionAndOrientation(body_id)[0])
+
+    # --------------------------------------------------------------------- arm
+    def reset_arm(self, q: np.ndarray) -> None:
+        """Teleport the arm to ``q`` (7,) [rad] at rest, fingers closed, motors holding still."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (len(ARM_JOINTS),):
+            raise ValueError(f"q must have shape (7,), got {q.shape}")
+        positions = [[v] for v in q.tolist()] + [[0.0]] * len(FINGER_JOINTS)
+        self.client.resetJointStatesMultiDof(
+            self.robot_id, DOF_JOINTS, positions, targetVelocities=[[0.0]] * len(DOF_JOINTS)
+        )
+        self.command(np.zeros(len(ARM_JOINTS)))
+
+    def safe_velocity(self, q_dot: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """``q_dot`` [rad/s] clipped to the velocity limits and so that no joint crosses
+        ``panda.limits`` within the next control tick from ``q`` [rad]."""
+        horizon = self._steps_in_tick(self._ticks) * self.dt_physics
+        q_dot = np.clip(q_dot, (self._q_lower - q) / horizon, (self._q_upper - q) / horizon)
+        return np.clip(q_dot, -self._qd_max, self._qd_max)
+
+    def command(self, q_dot: np.ndarray) -> np.ndarray:
+        """Drive the 7 arm joints at ``q_dot`` [rad/s] (VELOCITY_CONTROL within the effort limits).
+
+        The command is first made safe (:meth:`safe_velocity`); returns what was sent.
+        """
+        q_dot = np.asarray(q_dot, dtype=float)
+        if q_dot.shape != (len(ARM_JOINTS),):
+            raise ValueError(f"q_dot must have shape (7,), got {q_dot.shape}")
+        q = np.array([s[0] for s in self._get_joint_states(self.robot_id, ARM_JOINTS)])
+        sent = self.safe_velocity(q_dot, q)
+        self._motor_array(
+            self.robot_id, ARM_JOINTS, pybullet.VELOCITY_CONTROL,
+            targetVelocities=sent.tolist(), forces=self._forces,
+        )
+        return sent
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q [rad], q_dot [rad/s], tau [N m]) of the 7 arm joints; tau is the applied motor torque."""
+        states = self._get_joint_states(self.robot_id, ARM_JOINTS)
+        return (
+            np.array([s[0] for s in states]),
+            np.array([s[1] for s in states]),
+            np.array([s[3] for s in states]),
+        )
