@@ -13,11 +13,13 @@ import json
 import multiprocessing
 import os
 import traceback
+from contextlib import contextmanager
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import numba
 import numpy as np
 from tqdm import tqdm
 
@@ -37,8 +39,12 @@ def run_job(scenario: Scenario, variant: str, trial: int) -> TrialResult:
     return run_coverage_trial(scenario, variant, trial)
 
 
-def _safe_job(scenario: Scenario, variant: str, trial: int) -> TrialResult | dict:
-    """A trial that raises becomes a record carrying its error; the batch goes on."""
+def _safe_job(scenario: Scenario, variant: str, trial: int, threads: int = 1) -> TrialResult | dict:
+    """A trial that raises becomes a record carrying its error; the batch goes on.
+
+    ``threads``: numba threads of the trial's kernels (the records do not depend on it).
+    """
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
         return run_job(scenario, variant, trial)
     except Exception as exc:  # noqa: BLE001 - any failure of one trial is data
@@ -71,6 +77,15 @@ class Results:
             except json.JSONDecodeError:
                 continue
         return out
+
+    def repair(self) -> None:
+        """Cut a torn last line (the batch was killed mid-write) so that appends start clean."""
+        if not self.records_path.exists():
+            return
+        data = self.records_path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            with self.records_path.open("r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
 
     def latest(self) -> list[dict]:
         """One record per (variant, trial): the last written (a rerun supersedes an error)."""
@@ -115,19 +130,49 @@ class Results:
         return out
 
 
-def make_executor(workers: int) -> Executor | None:
-    """A process pool using spawn (each worker builds its own PyBullet clients); None for inline."""
-    if workers <= 1:
-        return None
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+@contextmanager
+def make_executor(kind: str, workers: int, scheduler: str | None = None) -> Iterator[Executor | None]:
+    """Where trials run: None (inline, one process), a spawn process pool, or a Dask cluster.
+
+    Every worker builds its own PyBullet clients. ``dask`` without a scheduler
+    address starts a LocalCluster of ``workers`` processes; its nanny's
+    MALLOC_TRIM_THRESHOLD_ (which doubles a PyBullet trial's time) is unset.
+    """
+    if kind == "dask":
+        import dask
+        from distributed import Client, LocalCluster
+
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            if scheduler:
+                client = Client(scheduler)
+                cluster = None
+            else:
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+                client = Client(cluster)
+            try:
+                yield client.get_executor(pure=False)
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    elif workers <= 1:
+        yield None
+    else:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _results(scenario: Scenario, jobs: list[Job], executor: Executor | None) -> Iterator[TrialResult | dict]:
+def _results(scenario: Scenario, jobs: list[Job], executor: Executor | None,
+             threads: int) -> Iterator[TrialResult | dict]:
     if executor is None:
         for variant, trial in jobs:
-            yield _safe_job(scenario, variant, trial)
+            yield _safe_job(scenario, variant, trial, threads)
         return
-    futures: list[Future] = [executor.submit(_safe_job, scenario, v, t) for v, t in jobs]
+    futures: list[Future] = [executor.submit(_safe_job, scenario, v, t, threads) for v, t in jobs]
     try:
         for fut in as_completed(futures):
             yield fut.result()
@@ -136,31 +181,36 @@ def _results(scenario: Scenario, jobs: list[Job], executor: Executor | None) -> 
             fut.cancel()
 
 
-def run_batch(scenario: Scenario, out: Path, *, workers: int = 1, resume: bool = False,
-              progress: bool = True) -> tuple[list[dict], int]:
-    """Run every missing (variant, trial); returns all records on disk and the number that failed now."""
+def run_batch(scenario: Scenario, out: Path, *, workers: int = 1, resume: bool = False, progress: bool = True,
+              threads: int = 1, executor: str = "process", scheduler: str | None = None) -> tuple[list[dict], int]:
+    """Run every missing (variant, trial); returns all records on disk and the number that failed now.
+
+    Each finished trial is appended to trials.jsonl and flushed at once, so a
+    killed batch loses only the trials in flight; ``resume`` skips the
+    (variant, trial) pairs already recorded without error.
+    """
     res = Results(out)
     out.mkdir(parents=True, exist_ok=True)
+    res.repair()
     done = res.done() if resume else set()
     jobs = [(v.name, t) for v in scenario.variants for t in range(scenario.run.trials) if (v.name, t) not in done]
-    failed = 0
-    executor = make_executor(workers)
+    failed = found = 0
     bar = tqdm(total=len(jobs), disable=not progress, unit="trial", dynamic_ncols=True)
     try:
-        with res.records_path.open("a") as sink:
-            for result in _results(scenario, jobs, executor):
+        with make_executor(executor, workers, scheduler) as pool, res.records_path.open("a") as sink:
+            for result in _results(scenario, jobs, pool, threads):
                 if isinstance(result, dict):
                     record = result
                     failed += 1
                 else:
                     res.save_arrays(result)
                     record = result.record
+                found += bool(record.get("found"))
                 sink.write(json.dumps(record) + "\n")
                 sink.flush()
                 bar.update(1)
-                bar.set_postfix(failed=failed, refresh=False)
+                bar.set_postfix({"found": found, "failed": failed} if scenario.kind == "localization"
+                                else {"failed": failed}, refresh=False)
     finally:
         bar.close()
-        if executor is not None:
-            executor.shutdown(wait=True, cancel_futures=True)
     return res.latest(), failed

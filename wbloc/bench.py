@@ -16,6 +16,7 @@ import sys
 import time
 from dataclasses import replace
 
+import numba
 import numpy as np
 
 from wbloc import rigs
@@ -49,22 +50,33 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
     return statistics.median(rates), np.array(q_dots)
 
 
-def measure(steps: int, repeats: int) -> dict:
+def measure(steps: int, repeats: int, threads: int) -> dict:
+    """Fast-path rates with 1 and with ``threads`` numba threads, and the reference, in one run."""
     cube = load(SCENARIO_DIR / "cube_kinematic.toml")
     planar = load(SCENARIO_DIR / "planar_x.toml")
     fast = _with_backend(cube, "numba")
-    wb, wb_qd = _rate(fast, "links5-7", steps, repeats)
-    ee, _ = _rate(fast, "ee", steps, repeats)
+    rates = {}
+    for n in sorted({1, threads}):
+        numba.set_num_threads(n)
+        rates[n] = {"wholebody": _rate(fast, "links5-7", steps, repeats),
+                    "ee": _rate(fast, "ee", steps, repeats)[0],
+                    "planar": _rate(_with_backend(planar, "numba"), "active", steps, repeats)[0]}
+    numba.set_num_threads(1)
     ref_steps = max(10, steps // 10)
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
-    planar_rate, _ = _rate(_with_backend(planar, "numba"), "active", steps, repeats)
+    best = rates[threads]
+    wb, wb_qd = best["wholebody"]
     diff = float(np.abs(wb_qd[:ref_steps] - ref_qd).max())
     return {
         "wholebody_steps_per_s": round(wb, 1),
-        "ee_steps_per_s": round(ee, 1),
+        "ee_steps_per_s": round(best["ee"], 1),
         "reference_wholebody_steps_per_s": round(ref, 1),
         "speedup_vs_reference": round(wb / ref, 1),
-        "planar_active_steps_per_s": round(planar_rate, 1),
+        "planar_active_steps_per_s": round(best["planar"], 1),
+        "threads": threads,
+        "single_thread": {"wholebody_steps_per_s": round(rates[1]["wholebody"][0], 1),
+                          "ee_steps_per_s": round(rates[1]["ee"], 1),
+                          "planar_active_steps_per_s": round(rates[1]["planar"], 1)},
         "max_abs_q_dot_difference": diff,
         "agents": len(rigs.make_agents(rigs.make_robot(cube.robot), cube.variant("links5-7"), 0)),
         "grid": list(cube.grid.shape),
@@ -73,16 +85,20 @@ def measure(steps: int, repeats: int) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    r = measure(args.steps, args.repeats)
+    r = measure(args.steps, args.repeats, args.threads)
     if args.json:
         print(json.dumps(r))
         return 0
-    print(f"3-D control step, {r['agents']} active agents on links 5-7, grid {r['grid']} (median of {args.repeats}):")
-    print(f"  whole body (fast)       {r['wholebody_steps_per_s']:>9.1f} steps/s")
-    print(f"  whole body (reference)  {r['reference_wholebody_steps_per_s']:>9.1f} steps/s"
-          f"   -> {r['speedup_vs_reference']}x")
-    print(f"  ee, one agent (fast)    {r['ee_steps_per_s']:>9.1f} steps/s")
-    print(f"planar control step, active, 100 x 100: {r['planar_active_steps_per_s']:.1f} steps/s")
+    one, n = r["single_thread"], r["threads"]
+    print(f"3-D control step, {r['agents']} active agents on links 5-7, grid {r['grid']}, "
+          f"median of {args.repeats} x {args.steps} steps:")
+    print(f"{'':28}{'1 thread':>12}{f'{n} threads':>12}")
+    print(f"  {'whole body (fast)':<26}{one['wholebody_steps_per_s']:>12.1f}{r['wholebody_steps_per_s']:>12.1f}  steps/s")
+    print(f"  {'ee, one agent (fast)':<26}{one['ee_steps_per_s']:>12.1f}{r['ee_steps_per_s']:>12.1f}  steps/s")
+    print(f"  {'planar active, 100 x 100':<26}{one['planar_active_steps_per_s']:>12.1f}"
+          f"{r['planar_active_steps_per_s']:>12.1f}  steps/s")
+    print(f"  {'whole body (reference)':<26}{r['reference_wholebody_steps_per_s']:>12.1f}{'':>12}  steps/s"
+          f"  -> fast is {r['speedup_vs_reference']}x")
     print(f"fast and reference q_dot agree to {r['max_abs_q_dot_difference']:.2e} rad/s; "
           f"peak RSS {r['peak_rss_mb']} MB", file=sys.stderr if args.json else sys.stdout)
     return 0

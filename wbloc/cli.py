@@ -66,11 +66,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.threads < 1:
+        raise ScenarioError(f"--threads: must be >= 1, got {args.threads}")
+    if args.scheduler and args.executor != "dask":
+        raise ScenarioError("--scheduler: needs --executor dask")
+    if args.executor == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ScenarioError("--executor: dask needs the extra: pip install 'wbloc[dask]'") from None
     scenario = _scenario_from_args(args)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     _prepare_out(scenario, Path(args.scenario), out, args.resume)
     records, failed = batch.run_batch(scenario, out, workers=args.workers, resume=args.resume,
-                                      progress=not args.quiet)
+                                      progress=not args.quiet, threads=args.threads, executor=args.executor,
+                                      scheduler=args.scheduler)
     report.write(scenario, out, records)
     print(report.text(scenario, out, records))
     if failed:
@@ -110,6 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="root seed of the trials")
     run.add_argument("--variant", action="append", metavar="NAME", help="run only this variant (repeatable)")
     run.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    run.add_argument("--threads", type=int, default=1, help="numba threads per worker (default 1)")
+    run.add_argument("--executor", choices=["process", "dask"], default="process",
+                     help="process pool on this machine (default) or a Dask cluster")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --workers)")
     run.add_argument("--resume", action="store_true", help="run only the trials missing from --out")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
@@ -126,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=5, help="timed repeats (median reported)")
     bench.add_argument("--steps", type=int, default=300, help="control steps per repeat")
+    bench.add_argument("--threads", type=int, default=2, help="numba threads of the second column (default 2)")
     bench.set_defaults(func=cmd_bench)
     return p
 

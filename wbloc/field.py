@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import numba
 import numpy as np
 import scipy.fft
 
@@ -219,7 +220,8 @@ class HeatField:
         h = self.dt / self._n_sub
         self.coverage_integral, integral_sq = kernels.field_step(
             cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
-            self.coverage_integral, g.cell_volume, self.alpha * h / g.cell**2, self.beta * h, self._n_sub, explicit)
+            self.coverage_integral, g.cell_volume, self.alpha * h / g.cell**2, self.beta * h, self._n_sub, explicit,
+            min(numba.get_num_threads(), g.shape[0]))
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial
         self._source_scale = scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
         if not explicit:

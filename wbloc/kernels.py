@@ -41,28 +41,40 @@ def _axis_factors(x, lower, cell, n, radius, eps2, f):
     return lo, hi, total
 
 
-@_jit
-def _stamp(cov, lower, cell, pts, eps2, radius, weight):
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _stamp(cov, lower, cell, pts, eps2, radius, weight, chunks):
+    """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
+
+    The separable factors are computed once per agent; threads then share
+    slabs along x, each adding the agents in their order, so every cell
+    receives the same additions in the same order whatever ``chunks`` is.
+    """
     nx, ny, nz = cov.shape
-    fx = np.empty(2 * radius + 1)
-    fy = np.empty(2 * radius + 1)
-    fz = np.empty(2 * radius + 1)
+    n, width = pts.shape[0], 2 * radius + 1
+    fx, fy, fz = np.empty((n, width)), np.empty((n, width)), np.empty((n, width))
+    box = np.empty((n, 6), dtype=np.int64)
     total = 0.0
-    for a in range(pts.shape[0]):
-        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx)
-        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy)
-        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz)
+    for a in range(n):
+        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx[a])
+        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy[a])
+        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz[a])
         if x0 >= x1 or y0 >= y1 or z0 >= z1:
-            continue
-        total += weight * sx * sy * sz  # the footprint is separable, and so is its sum
-        nk = z1 - z0
-        for i in range(x0, x1):
-            wi = weight * fx[i - x0]
-            for j in range(y0, y1):
-                wij = wi * fy[j - y0]
-                row = cov[i, j, z0:z1]
-                for k in range(nk):
-                    row[k] += wij * fz[k]
+            x1 = x0  # nothing of this footprint is on the grid
+        else:
+            total += weight * sx * sy * sz  # the footprint is separable, and so is its sum
+        box[a, 0], box[a, 1], box[a, 2], box[a, 3], box[a, 4], box[a, 5] = x0, x1, y0, y1, z0, z1
+    for c in numba.prange(chunks):
+        lo_c, hi_c = c * nx // chunks, (c + 1) * nx // chunks
+        for a in range(n):
+            x0, x1 = max(box[a, 0], lo_c), min(box[a, 1], hi_c)
+            y0, y1, z0, nk = box[a, 2], box[a, 3], box[a, 4], box[a, 5] - box[a, 4]
+            for i in range(x0, x1):
+                wi = weight * fx[a, i - box[a, 0]]
+                for j in range(y0, y1):
+                    wij = wi * fy[a, j - y0]
+                    row = cov[i, j, z0 : z0 + nk]
+                    for k in range(nk):
+                        row[k] += wij * fz[a, k]
     return total
 
 
@@ -308,14 +320,14 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
 
 @_jit
 def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
-               n_sub, explicit):
+               n_sub, explicit, chunks):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
 
     Returns the coverage integral after the tick and the integral of
     max(e, 0)^2; with ``explicit`` the new temperature is in u (even n_sub)
     or tmp (odd), as in _diffuse.
     """
-    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt) * cell_volume
+    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
     integral_sq = _source(p, cov, inv_total, s) * cell_volume
     if explicit:

@@ -23,7 +23,7 @@ SELF_CHECK_EVERY = 10
 
 
 def _stream(seed: int, purpose: int) -> np.random.Generator:
-    """Independent generators of one trial: 1 = ball position, 2 = sensor noise."""
+    """Independent generators of one trial: 1 = ball position, 2 = sensor noise (3 = random baseline)."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(purpose,)))
 
 
@@ -62,11 +62,15 @@ def run_localization_trial(scenario: Scenario, variant_name: str, trial: int, sn
     dt, budget = scenario.run.dt, scenario.world.budget_s
     with World.from_config(scenario.world, scenario.robot.base, control_dt=dt) as world:
         panda = world.panda
-        explorer = make_explorer(scenario, panda, variant_name)
-        q0 = rigs.initial_configuration(panda, explorer.field.grid, np.random.default_rng(seed))
+        explorer = make_explorer(scenario, panda, variant_name, trial)
+        start_rng = np.random.default_rng(seed)
+        q0 = rigs.initial_configuration(panda, explorer.field.grid, start_rng)
         world.reset_arm(q0)
         centre = place_ball(world, scenario, _stream(seed, 1))
         ball = world.add_ball(centre, scenario.ball.radius, scenario.ball.mass, scenario.ball.dynamic)
+        while world.client.getClosestPoints(world.robot_id, ball, START_CLEARANCE):  # a fixed ball in the way
+            q0 = rigs.initial_configuration(panda, explorer.field.grid, start_rng)
+            world.reset_arm(q0)
         truth = ContactDetector(world, ball)
         detector = truth if scenario.detector.kind == "contact" else make_detector(
             world, scenario.detector, ball, _stream(seed, 2))

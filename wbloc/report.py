@@ -34,8 +34,43 @@ def figures(scenario: Scenario, out: Path, records: list[dict]) -> list[Path]:
     return paths
 
 
+def _ci(v: list[float] | None, digits: int = 2) -> str:
+    return f"[{v[0]:.{digits}f}, {v[1]:.{digits}f}]" if v else "-"
+
+
+def _num(v: float | None, digits: int = 2) -> str:
+    return f"{v:.{digits}f}" if v is not None else "-"
+
+
+def markdown(scenario: Scenario, s: dict) -> str:
+    """summary.md: the statistics table of summary.json."""
+    if scenario.kind != "localization":
+        rows = [f"| {n} | {v['trials']} | {_num(v['ergodic_final_mean'], 4)} | {_num(v['ergodic_final_std'], 4)} |"
+                for n, v in s["variants"].items()]
+        return "\n".join([f"# {scenario.name}: ergodic metric after {s['steps']} steps", "",
+                          "| variant | trials | mean | std |", "|---|---|---|---|", *rows, ""])
+    lr = s["logrank_vs_first"]
+    first = next(iter(s["variants"]))
+    rows = []
+    for n, v in s["variants"].items():
+        p = lr.get(n, {}).get("pvalue")
+        rows.append(f"| {n} | {v['trials']} | {_num(v['success_rate'])} {_ci(v['success_rate_ci'])} | "
+                    f"{_num(v['median_time_s'])} {_ci(v['median_time_ci'])} | "
+                    f"{_num(v['mean_time_s'])} {_ci(v['mean_time_ci'])} | {_num(v['km_median_time_s'])} | "
+                    f"{'-' if n == first else _num(p, 4) if p is not None else '-'} |")
+    return "\n".join([
+        f"# {scenario.name}: time to touch ({s['detector']} detector, budget {s['budget_s']:g} s)", "",
+        "Times in seconds of robot time; 95 % intervals in brackets (Wilson for the rate, percentile",
+        "bootstrap for median and mean over found trials). Kaplan-Meier median and log-rank test",
+        f"against `{first}` treat unfound trials as censored at the budget.", "",
+        "| variant | trials | success | median | mean | KM median | log-rank p |",
+        "|---|---|---|---|---|---|---|", *rows, ""])
+
+
 def write(scenario: Scenario, out: Path, records: list[dict]) -> None:
-    (out / "summary.json").write_text(json.dumps(summary(scenario, records), indent=1, allow_nan=False) + "\n")
+    s = summary(scenario, records)
+    (out / "summary.json").write_text(json.dumps(s, indent=1, allow_nan=False) + "\n")
+    (out / "summary.md").write_text(markdown(scenario, s))
     figures(scenario, out, records)
 
 

@@ -172,9 +172,12 @@ class Variant:
     active_links / passive_links: links (numbered from 1, the paper's) whose
     surfaces carry active / passive agents; ``agents`` is their total count.
     ee_agent adds one active agent at the end-effector (the original HEDAC).
+    policy: ``hedac`` (the paper's consensus) or ``random`` (a seeded random
+    walk at the same speed, a baseline; its agents only measure coverage).
     """
 
     name: str
+    policy: Literal["hedac", "random"] = "hedac"
     active_links: tuple[int, ...] = ()
     passive_links: tuple[int, ...] = ()
     ee_agent: bool = False

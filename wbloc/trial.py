@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wbloc import rigs
+from wbloc.baselines import RandomExplorer
 from wbloc.explorer import Explorer
 from wbloc.field import HeatField
 from wbloc.scenario import Scenario
@@ -31,12 +32,16 @@ def trial_seed(root_seed: int, trial: int) -> int:
     return int(np.random.SeedSequence(root_seed, spawn_key=(trial,)).generate_state(1)[0])
 
 
-def make_explorer(scenario: Scenario, robot, variant_name: str) -> Explorer:
+def make_explorer(scenario: Scenario, robot, variant_name: str, trial: int = 0) -> Explorer | RandomExplorer:
+    """The variant's explorer on ``robot``, with a fresh field; ``trial`` seeds a random baseline."""
     variant = scenario.variant(variant_name)
     f, run = scenario.field, scenario.run
     field = HeatField(scenario.grid.grid(), scenario.target_density(), alpha=f.alpha, beta=f.beta,
                       sigma=f.sigma, dt=run.dt, solver=f.solver, backend=f.backend)
     agents = rigs.make_agents(robot, variant, scenario.run.seed)
+    if variant.policy == "random":
+        rng = np.random.default_rng(np.random.SeedSequence(trial_seed(run.seed, trial), spawn_key=(3,)))
+        return RandomExplorer(robot, agents, field, scenario.gains(variant), run.dt, rng)
     return Explorer(robot, agents, field, scenario.gains(variant), run.dt)
 
 
@@ -45,7 +50,7 @@ def run_coverage_trial(scenario: Scenario, variant_name: str, trial: int) -> Tri
     seed = trial_seed(scenario.run.seed, trial)
     robot = rigs.make_robot(scenario.robot)
     try:
-        explorer = make_explorer(scenario, robot, variant_name)
+        explorer = make_explorer(scenario, robot, variant_name, trial)
         q = rigs.initial_configuration(robot, explorer.field.grid, np.random.default_rng(seed))
         steps, dt = scenario.run.steps, scenario.run.dt
         curve = np.empty(steps)

@@ -1,0 +1,74 @@
+"""Localization scenarios: validation of the world, ball and detector; trials end to end."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from wbloc.cli import main
+from wbloc.localization import run_localization_trial
+from wbloc.scenario import SCENARIO_DIR, load
+
+
+@pytest.mark.parametrize("edit,needles", [
+    (("ball", "position", "[0.9, 0.0, 0.3]"), ("ball.position", "inside the cube")),
+    (("ball", "position", "[0.26, 0.0, 0.3]"), ("ball.position",)),  # centre inside, ball pokes out
+    (("ball", "radius", "0.3"), ("ball.radius", "does not fit")),
+    (("ball", "radius", "-0.01"), ("ball.radius", "must be > 0")),
+    (("ball", "mass", "-1.0"), ("ball.mass", "must be > 0")),
+    (("detector", "kind", '"sonar"'), ("detector.kind", "'contact'", "'torque'")),
+    (("detector", "threshold", "[0.0]"), ("detector", "threshold", "> 0")),
+    (("detector", "threshold", "[0.1, 0.2]"), ("detector", "threshold", "7")),
+    (("grid", "lower", "[0.6, -0.25, 0.1]"), ("grid", "reach")),
+    (("world", "physics_hz", "100.0"), ("world.physics_hz", ">= 240")),
+    (("world", "budget_s", "0.0"), ("world.budget_s", "> 0")),
+])
+def test_bad_localization_scenario_exits_2(small_scenario, tmp_path, capsys, edit, needles) -> None:
+    path = small_scenario("localization", edit)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for n in needles:
+        assert n in err, err
+    assert not out.exists()
+
+
+def _short(**world) -> object:
+    s = load(SCENARIO_DIR / "localization.toml")
+    return replace(s, world=replace(s.world, **world))
+
+
+def test_trial_finds_a_fixed_ball_and_reports_where() -> None:
+    s = _short(budget_s=20.0)
+    s = replace(s, ball=replace(s.ball, position=(0.5, 0.0, 0.35)))
+    r = run_localization_trial(s, "links5-7", 0).record
+    assert r["found"] and r["ball_position"] == [0.5, 0.0, 0.35]
+    assert 0 < r["time_s"] <= 20.0
+    assert r["link"].startswith("panda_") and 1 <= r["body"] <= 7
+    assert r["estimate_error_m"] < 0.005  # contact point + radius along the normal
+    assert r["detection_delay_s"] is not None and 0 <= r["detection_delay_s"] <= s.run.dt
+    assert r["false_detections"] == 0
+    json.dumps(r, allow_nan=False)
+
+
+def test_same_seed_same_record_and_ball_drawn_inside_the_cube() -> None:
+    s = _short(budget_s=3.0)
+    a = run_localization_trial(s, "ee", 3).record
+    b = run_localization_trial(s, "ee", 3).record
+    assert a == b
+    grid = s.grid.grid()
+    centre = np.array(a["ball_position"])
+    assert np.all(centre - s.ball.radius >= grid.lower) and np.all(centre + s.ball.radius <= grid.upper)
+    c = run_localization_trial(s, "ee", 4).record
+    assert c["ball_position"] != a["ball_position"]
+
+
+def test_budget_ends_an_unlucky_trial() -> None:
+    s = _short(budget_s=0.2)
+    s = replace(s, ball=replace(s.ball, position=(0.70, 0.20, 0.14)))  # a far corner
+    r = run_localization_trial(s, "ee", 0).record
+    assert not r["found"] and r["time_s"] is None and r["link"] is None
