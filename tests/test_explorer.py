@@ -16,25 +16,25 @@ from wbloc.trial import make_explorer, trial_seed
 ])
 @pytest.mark.parametrize("weighting", ["local", "uniform"])
 def test_fast_tick_equals_reference_tick(scenario_name, variant, weighting) -> None:
+    """Both paths in lockstep from the same configurations: the same positions, twists, q_dot, metric."""
     base = load(SCENARIO_DIR / f"{scenario_name}.toml")
     base = replace(base, control=replace(base.control, weighting=weighting))
-    paths = []
+    pairs = []
     for backend in ("numba", "numpy"):
         s = replace(base, field=replace(base.field, backend=backend))
         robot = rigs.make_robot(s.robot)
-        explorer = make_explorer(s, robot, variant)
-        q = rigs.initial_configuration(robot, explorer.field.grid, np.random.default_rng(trial_seed(0, 1)))
-        ticks = []
-        for _ in range(8):
-            tick = explorer.tick(q)
-            ticks.append(tick)
-            q = q + tick.q_dot * s.run.dt
-        getattr(robot, "close", lambda: None)()
-        paths.append(ticks)
-    for fast, ref in zip(*paths):
-        np.testing.assert_allclose(fast.positions, ref.positions, atol=1e-12)
+        pairs.append((robot, make_explorer(s, robot, variant)))
+    q = rigs.initial_configuration(pairs[1][0], base.target_box(), np.random.default_rng(trial_seed(0, 1)))
+    moved = 0.0
+    for _ in range(8):
+        fast, ref = (explorer.tick(q) for _, explorer in pairs)
+        np.testing.assert_allclose(fast.positions, ref.positions, rtol=0, atol=1e-12)
         np.testing.assert_allclose(fast.twists, ref.twists, rtol=1e-8, atol=1e-10 * np.abs(ref.twists).max())
         # the damped solve amplifies round-off by its condition number
-        np.testing.assert_allclose(fast.q_dot, ref.q_dot, rtol=0, atol=1e-5 * np.abs(ref.q_dot).max())
+        np.testing.assert_allclose(fast.q_dot, ref.q_dot, rtol=0, atol=1e-6 * np.abs(ref.q_dot).max())
         assert fast.ergodicity == pytest.approx(ref.ergodicity, rel=1e-10)
-    assert np.abs(paths[0][-1].q_dot).max() > 1e-3  # the arm does move
+        q = q + ref.q_dot * base.run.dt
+        moved = max(moved, np.abs(ref.q_dot).max())
+    for robot, _ in pairs:
+        getattr(robot, "close", lambda: None)()
+    assert moved > 1e-3  # the arm does move

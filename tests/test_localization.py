@@ -14,7 +14,7 @@ from wbloc.scenario import SCENARIO_DIR, load
 
 
 @pytest.mark.parametrize("edit,needles", [
-    (("ball", "position", "[0.9, 0.0, 0.3]"), ("ball.position", "inside the cube")),
+    (("ball", "position", "[0.9, 0.0, 0.3]"), ("ball.position", "inside the target box")),
     (("ball", "position", "[0.26, 0.0, 0.3]"), ("ball.position",)),  # centre inside, ball pokes out
     (("ball", "radius", "0.3"), ("ball.radius", "does not fit")),
     (("ball", "radius", "-0.01"), ("ball.radius", "must be > 0")),
@@ -22,7 +22,7 @@ from wbloc.scenario import SCENARIO_DIR, load
     (("detector", "kind", '"sonar"'), ("detector.kind", "'contact'", "'torque'")),
     (("detector", "threshold", "[0.0]"), ("detector", "threshold", "> 0")),
     (("detector", "threshold", "[0.1, 0.2]"), ("detector", "threshold", "7")),
-    (("grid", "lower", "[0.6, -0.25, 0.1]"), ("grid", "reach")),
+    (("target", "upper", "[0.85, 0.25, 0.6]"), ("target", "reach")),
     (("world", "physics_hz", "100.0"), ("world.physics_hz", ">= 240")),
     (("world", "budget_s", "0.0"), ("world.budget_s", "> 0")),
 ])

@@ -33,7 +33,7 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
     robot = rigs.make_robot(scenario.robot)
     try:
         explorer = make_explorer(scenario, robot, variant)
-        q0 = rigs.initial_configuration(robot, explorer.field.grid, np.random.default_rng(trial_seed(0, 0)))
+        q0 = rigs.initial_configuration(robot, scenario.target_box(), np.random.default_rng(trial_seed(0, 0)))
         explorer.tick(q0)  # compile and warm caches
         rates, q_dots = [], []
         for _ in range(repeats):
@@ -84,7 +84,48 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
     }
 
 
+#: Where the real-time benchmark hides its ball: out of the Panda's reach, never touched.
+UNREACHABLE = (3.0, 3.0, 0.5)
+
+
+def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
+    """Robot time over wall time of one headless localization run of the default scenario.
+
+    The ball is out of reach so the run lasts ``robot_seconds``: torque
+    detector, physics at the scenario's rate, control at its tick, 800 agents.
+    """
+    from wbloc.contact import make_detector
+    from wbloc.localization import explore
+    from wbloc.world import World
+
+    s = load(SCENARIO_DIR / "localization.toml")
+    with World.from_config(s.world, s.robot.base, control_dt=s.run.dt) as world:
+        explorer = make_explorer(s, world.panda, variant)
+        world.reset_arm(rigs.initial_configuration(world.panda, s.target_box(),
+                                                   np.random.default_rng(trial_seed(0, 0))))
+        ball = world.add_ball(UNREACHABLE, s.ball.radius, s.ball.mass, s.ball.dynamic)
+        detector = make_detector(world, s.detector, ball, np.random.default_rng(0))
+        explorer.tick(world.joint_state()[0])  # compile
+        start = time.perf_counter()
+        run = explore(world, explorer, detector, ball, robot_seconds)
+        wall = time.perf_counter() - start
+    return {"robot_s": robot_seconds, "wall_s": round(wall, 3), "realtime_factor": round(robot_seconds / wall, 1),
+            "false_detections": run.false_detections, "agents": len(explorer.agents),
+            "control_hz": round(1 / s.run.dt), "physics_hz": s.world.physics_hz}
+
+
 def main(args: argparse.Namespace) -> int:
+    if args.realtime:
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        r = realtime_factor(args.realtime)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            print(f"localization trial, {r['agents']} agents, control {r['control_hz']} Hz, physics "
+                  f"{r['physics_hz']:g} Hz, {args.threads} thread(s): {r['robot_s']:g} s of robot time in "
+                  f"{r['wall_s']:.2f} s -> {r['realtime_factor']}x real time "
+                  f"({r['false_detections']} false detections)")
+        return 0
     r = measure(args.steps, args.repeats, args.threads)
     if args.json:
         print(json.dumps(r))

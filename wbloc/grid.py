@@ -12,6 +12,19 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class Box:
+    """An axis-aligned box [lower, upper] [m]."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) whether each point lies in the closed box."""
+        pts = np.atleast_2d(points)
+        return np.all((pts >= np.array(self.lower)) & (pts <= np.array(self.upper)), axis=1)
+
+
+@dataclass(frozen=True)
 class Grid:
     """A box ``[lower, lower + shape * cell]`` cut into cubic cells of side ``cell`` [m]."""
 
@@ -47,10 +60,13 @@ class Grid:
         mesh = np.meshgrid(*self.axes(), indexing="ij")
         return np.stack([m.ravel() for m in mesh], axis=1)
 
+    @property
+    def box(self) -> Box:
+        return Box(self.lower, self.upper)
+
     def contains(self, points: np.ndarray) -> np.ndarray:
-        """(N,) whether each point lies in the closed box."""
-        pts = np.atleast_2d(points)
-        return np.all((pts >= np.array(self.lower)) & (pts <= np.array(self.upper)), axis=1)
+        """(N,) whether each point lies in the grid's box."""
+        return self.box.contains(points)
 
     def integral(self, values: np.ndarray) -> float:
         """Riemann sum of a cell field over Omega."""

@@ -7,6 +7,8 @@ control ticks of ``run.dt`` over physics at ``world.physics_hz``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from wbloc import rigs
@@ -32,8 +34,8 @@ def place_ball(world: World, scenario: Scenario, rng: np.random.Generator, max_t
     ball = scenario.ball
     if ball.position is not None:
         return np.array(ball.position)
-    grid = scenario.grid.grid()
-    lo, hi = np.array(grid.lower) + ball.radius, np.array(grid.upper) - ball.radius
+    box = scenario.target_box()
+    lo, hi = np.array(box.lower) + ball.radius, np.array(box.upper) - ball.radius
     probe = world.add_ball(lo, ball.radius, 0.0, dynamic=False)
     try:
         for _ in range(max_tries):
@@ -56,6 +58,43 @@ def _touch_fields(touch: Touch | None, ball_centre: np.ndarray, radius: float) -
             "estimate_error_m": float(np.linalg.norm(estimate - ball_centre))}
 
 
+class Exploration(NamedTuple):
+    """How one exploration ended: the touch on the ball (None at the budget) and what came before."""
+
+    touch: Touch | None
+    false_detections: int
+    other_collisions: set[str]
+    curve: np.ndarray  # ergodicity per tick
+    path: np.ndarray   # measured joint configuration per tick
+
+
+def explore(world: World, explorer, detector, ball: int, budget_s: float) -> Exploration:
+    """Velocity-control ticks: measure q, run the explorer, command q_dot, step physics, ask the detector.
+
+    A detection without the ball in contact (floor, self) is false: the
+    detector is re-armed, and a run of consecutive false ticks counts as one
+    false detection. The first detection on the ball ends the run.
+    """
+    curve, path = [], [world.joint_state()[0]]
+    false_detections, others, in_false = 0, set(), False
+    for tick in range(int(round(budget_s / world.control_dt))):
+        q = world.joint_state()[0]
+        command = explorer.tick(q)
+        world.command(command.q_dot)
+        world.tick()
+        curve.append(command.ergodicity)
+        path.append(q)
+        others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
+        touch = detector.check()
+        if touch is not None and touch.on_ball:
+            return Exploration(touch, false_detections, others, np.array(curve), np.array(path))
+        if touch is not None:
+            false_detections += not in_false
+            detector.reset()
+        in_false = touch is not None
+    return Exploration(None, false_detections, others, np.array(curve), np.array(path))
+
+
 def run_localization_trial(scenario: Scenario, variant_name: str, trial: int, snapshot: bool = False) -> TrialResult:
     """Explore until the detector reports a touch on the ball, or until ``world.budget_s``."""
     seed = trial_seed(scenario.run.seed, trial)
@@ -64,40 +103,23 @@ def run_localization_trial(scenario: Scenario, variant_name: str, trial: int, sn
         panda = world.panda
         explorer = make_explorer(scenario, panda, variant_name, trial)
         start_rng = np.random.default_rng(seed)
-        q0 = rigs.initial_configuration(panda, explorer.field.grid, start_rng)
+        q0 = rigs.initial_configuration(panda, scenario.target_box(), start_rng)
         world.reset_arm(q0)
         centre = place_ball(world, scenario, _stream(seed, 1))
         ball = world.add_ball(centre, scenario.ball.radius, scenario.ball.mass, scenario.ball.dynamic)
         while world.client.getClosestPoints(world.robot_id, ball, START_CLEARANCE):  # a fixed ball in the way
-            q0 = rigs.initial_configuration(panda, explorer.field.grid, start_rng)
+            q0 = rigs.initial_configuration(panda, scenario.target_box(), start_rng)
             world.reset_arm(q0)
         truth = ContactDetector(world, ball)
         detector = truth if scenario.detector.kind == "contact" else make_detector(
             world, scenario.detector, ball, _stream(seed, 2))
-        curve, path = [], [q0]
-        false_detections, others = 0, set()
-        found: Touch | None = None
-        for tick in range(int(round(budget / dt))):
-            q = world.joint_state()[0]
-            command = explorer.tick(q)
-            world.command(command.q_dot)
-            world.tick()
-            curve.append(command.ergodicity)
-            path.append(q)
-            others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
-            touch = detector.check()
-            if touch is not None:
-                if touch.on_ball:
-                    found = touch
-                    break
-                false_detections += 1
-                detector.reset()
-        first_truth = truth.check()
+        run = explore(world, explorer, detector, ball, budget)
+        found, first_truth = run.touch, truth.check()
         image = None
         if snapshot:
-            grid = scenario.grid.grid()
-            world.add_outline(grid.lower, grid.upper)
-            image = render_scene(world.client, target=np.add(grid.lower, grid.upper) / 2, distance=1.35, yaw=50.0)
+            box = scenario.target_box()
+            world.add_outline(box.lower, box.upper)
+            image = render_scene(world.client, target=np.add(box.lower, box.upper) / 2, distance=1.35, yaw=50.0)
         time_s = float(found.time_s) if found else None
         record = {
             "variant": variant_name, "trial": trial, "seed": seed, "found": found is not None,
@@ -106,9 +128,9 @@ def run_localization_trial(scenario: Scenario, variant_name: str, trial: int, sn
             "ball_position": [float(v) for v in centre],
             "true_touch_s": float(first_truth.time_s) if first_truth else None,
             "detection_delay_s": (time_s - first_truth.time_s) if (found and first_truth) else None,
-            "false_detections": false_detections,
-            "other_collisions": sorted(others),
+            "false_detections": run.false_detections,
+            "other_collisions": sorted(run.other_collisions),
             "budget_s": budget, "agents": len(explorer.agents),
-            "ergodic_final": float(curve[-1]) if curve else None,
+            "ergodic_final": float(run.curve[-1]) if len(run.curve) else None,
         }
-    return TrialResult(record, np.array(curve), np.array(path), image)
+    return TrialResult(record, run.curve, run.path, image)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbloc.agents import Agents, Body, spread_on_segment
-from wbloc.grid import Grid
+from wbloc.grid import Box
 from wbloc.robots.base import JointLimits, Robot
 from wbloc.robots.panda import Panda
 from wbloc.robots.planar import PlanarArm
@@ -76,15 +76,18 @@ def _panda_bodies(panda: Panda, variant: Variant, seed: int) -> list[Body]:
     return bodies
 
 
-def initial_configuration(robot: Robot, grid: Grid, rng: np.random.Generator, max_tries: int = 100_000) -> np.ndarray:
-    """A uniformly drawn valid start: limits respected and the explored links inside the domain."""
+def initial_configuration(robot: Robot, box: Box, rng: np.random.Generator, max_tries: int = 100_000) -> np.ndarray:
+    """A uniformly drawn valid start: limits respected, the explored part inside ``box`` (the target's).
+
+    Planar: the final link inside; Panda: the end-effector inside, links clear of floor and each other.
+    """
     lim = robot.limits
     for _ in range(max_tries):
         q = rng.uniform(lim.lower, lim.upper)
         if isinstance(robot, PlanarArm):
-            if grid.contains(robot.link_corners(q)[-1]).all():
+            if box.contains(robot.link_corners(q)[-1]).all():
                 return q
-        elif isinstance(robot, Panda) and _panda_start_ok(robot, grid, q):
+        elif isinstance(robot, Panda) and _panda_start_ok(robot, box, q):
             return q
     raise RuntimeError("no valid initial configuration found: is the domain reachable?")
 
@@ -93,12 +96,12 @@ def initial_configuration(robot: Robot, grid: Grid, rng: np.random.Generator, ma
 FLOOR_CLEARANCE = 0.05
 
 
-def _panda_start_ok(panda: Panda, grid: Grid, q: np.ndarray) -> bool:
+def _panda_start_ok(panda: Panda, box: Box, q: np.ndarray) -> bool:
     """End-effector inside the domain, links clear of the floor and of each other."""
     links = list(range(1, 8))
     states = panda.link_states(q, links, np.zeros((7, 3)))
     ee = states.rotation[-1] @ panda.ee_point + states.origin[-1]
-    if not grid.contains(ee).all():
+    if not box.contains(ee).all():
         return False
     if np.any(states.origin[2:, 2] < panda.base_position[2] + FLOOR_CLEARANCE) or ee[2] < FLOOR_CLEARANCE:
         return False

@@ -19,7 +19,7 @@ from wbloc import targets
 from wbloc.config import bounded, build
 from wbloc.errors import ScenarioError
 from wbloc.explorer import ControlGains
-from wbloc.grid import Grid
+from wbloc.grid import Box, Grid
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "localization.toml"
@@ -240,29 +240,38 @@ class Scenario:
         if self.kind == "localization":
             self._check_ball()
 
+    def target_box(self) -> Box:
+        """Where the target lives: a uniform target's [lower, upper] (clipped to the grid), else the grid."""
+        grid, t = self.grid.grid(), self.target
+        if t.kind != "uniform":
+            return grid.box
+        lower = np.maximum(t.lower or grid.lower, grid.lower)
+        upper = np.minimum(t.upper or grid.upper, grid.upper)
+        return Box(tuple(float(v) for v in lower), tuple(float(v) for v in upper))
+
     def _check_reach(self) -> None:
-        grid = self.grid.grid()
+        box = self.target_box()
+        where = "target" if self.target.lower or self.target.upper else "grid"
         shoulder = np.array(self.robot.base) + [0.0, 0.0, PANDA_SHOULDER_HEIGHT]
-        corners = np.array(np.meshgrid(*zip(grid.lower, grid.upper), indexing="ij")).reshape(3, -1).T
+        corners = np.array(np.meshgrid(*zip(box.lower, box.upper), indexing="ij")).reshape(3, -1).T
         far = np.linalg.norm(corners - shoulder, axis=1).max()
         if far > PANDA_REACH:
-            raise ScenarioError(f"grid: the box {grid.lower}..{tuple(round(u, 4) for u in grid.upper)} is out of "
-                                f"the Panda's reach (a corner is {far:.3f} m from the shoulder, reach "
-                                f"{PANDA_REACH} m)")
-        if grid.lower[2] < self.robot.base[2]:
-            raise ScenarioError("grid.lower: the box reaches below the floor (z < base height)")
+            raise ScenarioError(f"{where}: the box {_fmt(box.lower)}..{_fmt(box.upper)} is out of the Panda's "
+                                f"reach (a corner is {far:.3f} m from the shoulder, reach {PANDA_REACH} m)")
+        if box.lower[2] < self.robot.base[2]:
+            raise ScenarioError(f"{where}.lower: the box reaches below the floor (z < base height)")
 
     def _check_ball(self) -> None:
-        grid, b = self.grid.grid(), self.ball
-        size = min(u - lo for lo, u in zip(grid.lower, grid.upper))
+        box, b = self.target_box(), self.ball
+        size = min(u - lo for lo, u in zip(box.lower, box.upper))
         if 2 * b.radius >= size:
             raise ScenarioError(f"ball.radius: a ball of diameter {2 * b.radius:g} m does not fit in the "
-                                f"{size:g} m cube")
+                                f"{size:g} m target box")
         if b.position is not None:
             p = np.array(b.position)
-            if np.any(p - b.radius < np.array(grid.lower)) or np.any(p + b.radius > np.array(grid.upper)):
+            if np.any(p - b.radius < np.array(box.lower)) or np.any(p + b.radius > np.array(box.upper)):
                 raise ScenarioError(f"ball.position: {list(b.position)} does not hold the ball fully inside "
-                                    f"the cube {grid.lower}..{tuple(round(u, 4) for u in grid.upper)}")
+                                    f"the target box {_fmt(box.lower)}..{_fmt(box.upper)}")
 
     def variant(self, name: str) -> Variant:
         for v in self.variants:
@@ -292,6 +301,10 @@ class Scenario:
         except (OSError, ValueError) as exc:
             key = {"image": "image", "npy": "array"}.get(t.kind, "kind")
             raise ScenarioError(f"target.{key}: {exc}") from None
+
+
+def _fmt(v: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in v) + ")"
 
 
 _SECTIONS = {"run": RunConfig, "grid": GridConfig, "target": TargetConfig, "field": FieldConfig,

@@ -51,7 +51,7 @@ def run_coverage_trial(scenario: Scenario, variant_name: str, trial: int) -> Tri
     robot = rigs.make_robot(scenario.robot)
     try:
         explorer = make_explorer(scenario, robot, variant_name, trial)
-        q = rigs.initial_configuration(robot, explorer.field.grid, np.random.default_rng(seed))
+        q = rigs.initial_configuration(robot, scenario.target_box(), np.random.default_rng(seed))
         steps, dt = scenario.run.steps, scenario.run.dt
         curve = np.empty(steps)
         path = np.empty((steps + 1, len(q)))
