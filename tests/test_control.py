@@ -68,3 +68,20 @@ def test_speed_scaling_and_limits() -> None:
     tw = control.scale_twists([np.array([3.0, 4.0, 1.0]), np.array([1.0, 0.0, 0.0])], 2, 0.5)
     np.testing.assert_allclose(tw[0], [0.3, 0.4, 0.1])
     np.testing.assert_allclose(tw[1], [0.1, 0.0, 0.0])
+
+
+def test_limited_consensus_frees_the_other_joints_of_a_blocked_one() -> None:
+    rng = np.random.default_rng(3)
+    J, V = rng.normal(size=(3, 4)), rng.normal(size=3)
+    lim = JointLimits(np.full(4, -1.0), np.full(4, 1.0), np.full(4, 10.0))
+    free_q = control.consensus_velocity([J], [V], np.array([1.0]), 1e-3)
+    j = int(np.argmax(np.abs(free_q)))
+    q = np.zeros(4)
+    q[j] = 1.0 if free_q[j] > 0 else -1.0  # at the limit it pushes into
+    q_dot = control.limited_consensus(q, [J], [V], np.array([1.0]), 1e-3, 0.01, lim)
+    assert q_dot[j] == 0.0
+    assert np.all(q + q_dot * 0.01 <= 1.0 + 1e-12) and np.all(q + q_dot * 0.01 >= -1.0 - 1e-12)
+    # the others re-solve the task: better than clamping the blocked joint of the free solution
+    clamped = free_q.copy()
+    clamped[j] = 0.0
+    assert np.linalg.norm(J @ q_dot - V) < np.linalg.norm(J @ clamped - V)

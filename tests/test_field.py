@@ -112,7 +112,7 @@ def test_fast_path_equals_reference(grid: Grid, solver: str) -> None:
         np.testing.assert_allclose(fast.u, ref.u, rtol=1e-10, atol=1e-12 * np.abs(ref.u).max())
         np.testing.assert_allclose(fast.source, ref.source, rtol=1e-10, atol=1e-12 * ref.source.max())
         (vf, gf), (vr, gr) = fast.sample(pts), ref.sample(pts)
-        np.testing.assert_allclose(vf, vr, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(vf, vr, rtol=1e-10, atol=1e-12 * np.abs(vr).max())
         np.testing.assert_allclose(gf, gr, rtol=1e-10, atol=1e-12 * np.abs(gr).max())
 
 
@@ -156,6 +156,12 @@ def test_multilinear_sampling_is_exact_for_linear_fields(grid: Grid) -> None:
     val, grad = sample_multilinear(grid, u, pts)
     np.testing.assert_allclose(val, pts @ slope, atol=1e-12)
     np.testing.assert_allclose(grad, np.broadcast_to(slope, grad.shape), atol=1e-9)
-    outside = np.array(grid.upper) + 0.1
-    v_out, g_out = sample_multilinear(grid, u, outside[None])
-    assert v_out[0] == 0 and not g_out.any()
+    # outside: the value at the nearest point of the box, no gradient along the clamped axes
+    inside = pts[0]
+    outside = inside.copy()
+    outside[0] = grid.upper[0] + 0.1
+    edge = inside.copy()
+    edge[0] = grid.upper[0] - grid.cell / 2  # the outermost cell centre along x
+    (v_out, v_edge), (g_out, g_edge) = sample_multilinear(grid, u, np.stack([outside, edge]))
+    assert v_out == pytest.approx(v_edge)
+    assert g_out[0] == 0 and g_out[1:] == pytest.approx(slope[1:])

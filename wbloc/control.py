@@ -61,14 +61,15 @@ def body_weight(volume: float, jacobian: np.ndarray) -> float:
 
 
 def consensus_velocity(jacobians: list[np.ndarray], twists: list[np.ndarray], weights: np.ndarray,
-                       damping: float) -> np.ndarray:
+                       damping: float, free: np.ndarray | None = None) -> np.ndarray:
     """Eqs. 17-19: q_dot = (J^T W J)^-1 J^T W V over the stacked bodies.
 
     Damped least squares: lambda^2 I is added to J^T W J, which keeps the
     solution bounded near singularities and gives the minimum-norm solution
     when the stacked task has fewer rows than joints. Weights are first
     normalised to sum 1 (eq. 18 does not depend on their scale, so lambda [m]
-    keeps its meaning).
+    keeps its meaning). ``free`` (n,) masks the joints allowed to move; the
+    others get 0.
     """
     w = np.asarray(weights, dtype=float)
     total = w.sum()
@@ -76,6 +77,8 @@ def consensus_velocity(jacobians: list[np.ndarray], twists: list[np.ndarray], we
         return np.zeros(jacobians[0].shape[1])
     root_w = np.sqrt(np.repeat(w / total, [len(t) for t in twists]))
     A = root_w[:, None] * np.vstack(jacobians)  # W^1/2 J
+    if free is not None:
+        A = A * free
     b = root_w * np.concatenate(twists)  # W^1/2 V
     # SVD form of (A^T A + lambda^2 I)^-1 A^T b: stable for any lambda, also 0
     U, sv, Vt = np.linalg.svd(A, full_matrices=False)
@@ -104,3 +107,24 @@ def cap_joint_speed(q_dot: np.ndarray, limits: JointLimits) -> np.ndarray:
 def respect_position_limits(q: np.ndarray, q_dot: np.ndarray, dt: float, limits: JointLimits) -> np.ndarray:
     """Clamp each joint rate so that q + q_dot dt stays inside [lower, upper]."""
     return np.clip(q_dot, (limits.lower - q) / dt, (limits.upper - q) / dt)
+
+
+def limited_consensus(q: np.ndarray, jacobians: list[np.ndarray], twists: list[np.ndarray], weights: np.ndarray,
+                      damping: float, dt: float, limits: JointLimits) -> np.ndarray:
+    """The consensus of eq. 19 within the velocity and position limits.
+
+    Solve, shrink to the velocity limits, and if a joint would cross its
+    position limit within the tick, freeze it and solve again with the other
+    joints (at most n times), so that one blocked joint does not stall the
+    body; what remains is clamped (the paper's clamping of the joint positions).
+    """
+    free = np.ones(limits.n)
+    q_dot = np.zeros(limits.n)
+    for _ in range(limits.n):
+        q_dot = cap_joint_speed(consensus_velocity(jacobians, twists, weights, damping, free), limits)
+        step = q + q_dot * dt
+        blocked = (step < limits.lower) | (step > limits.upper)
+        if not blocked.any():
+            break
+        free[blocked] = 0.0
+    return respect_position_limits(q, q_dot, dt, limits)

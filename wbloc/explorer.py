@@ -112,7 +112,6 @@ class Explorer:
         tasks_v = control.scale_twists([twists[k][rows] for k, rows in enumerate(self._task_rows)],
                                        self.robot.dim, self.gains.speed)
         weights = np.array([control.body_weight(v, j) for v, j in zip(self._volumes, tasks_j)])
-        q_dot = control.consensus_velocity(tasks_j, tasks_v, weights, self.gains.damping)
-        q_dot = control.cap_joint_speed(q_dot, self.robot.limits)
-        q_dot = control.respect_position_limits(q, q_dot, self.dt, self.robot.limits)
+        q_dot = control.limited_consensus(q, tasks_j, tasks_v, weights, self.gains.damping, self.dt,
+                                          self.robot.limits)
         return Tick(q_dot, x, ergodicity, twists)

@@ -76,9 +76,11 @@ class Grid:
 def sample_multilinear(grid: Grid, values: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Value and gradient of the (bi/tri)linear interpolant of ``values`` at ``points``.
 
-    Reads the 2^d cells around each point; points outside the box read 0 with
-    zero gradient (no information beyond the insulated border). Between the
-    outermost cell centre and the border the field is held constant.
+    Reads the 2^d cells around each point. Beyond the outermost cell centres,
+    and outside the box, the field is extended constant along each axis (the
+    extension that keeps the insulated border's zero normal derivative): a
+    point outside reads the value at the nearest point of the box, with the
+    gradient's component along each clamped axis zero.
     Returns (N,) values and (N, d) gradients [per m].
     """
     pts = np.atleast_2d(np.asarray(points, dtype=float))
@@ -101,8 +103,4 @@ def sample_multilinear(grid: Grid, values: np.ndarray, points: np.ndarray) -> tu
             grad[:, k] += v * dw_axis[k] * others
     # inside the half-cell rims the interpolant is flat along that axis
     grad[g != g_raw] = 0.0
-    grad /= grid.cell
-    outside = ~grid.contains(pts)
-    val[outside] = 0.0
-    grad[outside] = 0.0
-    return val, grad
+    return val, grad / grid.cell

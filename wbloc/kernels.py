@@ -162,12 +162,9 @@ def _sample(u, lower, cell, pts, val, grad):
     t = np.empty(3)
     flat = np.empty(3, dtype=np.bool_)
     for a in range(pts.shape[0]):
-        outside = False
         for k in range(3):
             n = shape[k]
             x = pts[a, k]
-            if n > 1 and (x < lower[k] or x > lower[k] + n * cell):
-                outside = True
             g_raw = (x - lower[k]) / cell - 0.5
             g = min(max(g_raw, 0.0), n - 1.0)
             flat[k] = g != g_raw or n == 1
@@ -175,10 +172,6 @@ def _sample(u, lower, cell, pts, val, grad):
             i0[k] = base
             i1[k] = min(base + 1, n - 1)
             t[k] = g - base
-        if outside:
-            val[a] = 0.0
-            grad[a, 0] = grad[a, 1] = grad[a, 2] = 0.0
-            continue
         v = 0.0
         g0 = g1 = g2 = 0.0
         for cx in range(2):
@@ -325,16 +318,27 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
             A[i] = rw * jac_all[body_index[b], r]
             rhs[i] = rw * scale * wrench[b, twist_cols[r]]
             i += 1
-    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
-    proj = U.T @ rhs
-    for j in range(sv.size):
-        if sv[0] > 0 and sv[j] > sv[0] * 1e-12:
-            q_dot += Vt[j] * (sv[j] / (sv[j] ** 2 + damping**2) * proj[j])
-    ratio = 0.0
-    for j in range(n):
-        ratio = max(ratio, abs(q_dot[j]) / limits[2, j])
-    if ratio > 1.0:
-        q_dot /= ratio
+    free = np.ones(n)
+    for _ in range(n):  # limited_consensus: freeze joints that would cross a limit, solve again
+        U, sv, Vt = np.linalg.svd(A * free, full_matrices=False)
+        proj = U.T @ rhs
+        q_dot[:] = 0.0
+        for j in range(sv.size):
+            if sv[0] > 0 and sv[j] > sv[0] * 1e-12:
+                q_dot += Vt[j] * (sv[j] / (sv[j] ** 2 + damping**2) * proj[j])
+        ratio = 0.0
+        for j in range(n):
+            ratio = max(ratio, abs(q_dot[j]) / limits[2, j])
+        if ratio > 1.0:
+            q_dot /= ratio
+        blocked = False
+        for j in range(n):
+            step = q[j] + q_dot[j] * dt
+            if step < limits[0, j] or step > limits[1, j]:
+                free[j] = 0.0
+                blocked = True
+        if not blocked:
+            break
     for j in range(n):
         q_dot[j] = min(max(q_dot[j], (limits[0, j] - q[j]) / dt), (limits[1, j] - q[j]) / dt)
     return q_dot
