@@ -10,7 +10,8 @@ from __future__ import annotations
 import os
 import sys
 from contextlib import contextmanager
-from typing import Iterator
+from types import TracebackType
+from typing import Iterator, Self
 
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
@@ -34,3 +35,17 @@ def connect(gui: bool = False) -> BulletClient:
     """A new client: DIRECT (headless) unless ``gui``."""
     with _c_stdout_silenced():
         return BulletClient(pybullet.GUI if gui else pybullet.DIRECT)
+
+
+class ClientOwner:
+    """Context-manager protocol for objects that hold a PyBullet client: ``with`` closes them."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

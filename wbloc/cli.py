@@ -76,11 +76,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         except ImportError:
             raise ScenarioError("--executor: dask needs the extra: pip install 'wbloc[dask]'") from None
     scenario = _scenario_from_args(args)
+    if args.gui:
+        if args.workers > 1 or args.executor != "process":
+            raise ScenarioError("--gui: watch one trial at a time (no --workers, no --executor dask)")
+        scenario = replace(scenario, world=replace(scenario.world, gui=True))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     _prepare_out(scenario, Path(args.scenario), out, args.resume)
-    records, failed = batch.run_batch(scenario, out, workers=args.workers, resume=args.resume,
-                                      progress=not args.quiet, threads=args.threads, executor=args.executor,
-                                      scheduler=args.scheduler)
+    try:
+        records, failed = batch.run_batch(scenario, out, workers=args.workers, resume=args.resume,
+                                          progress=not args.quiet, threads=args.threads, executor=args.executor,
+                                          scheduler=args.scheduler)
+    except KeyboardInterrupt:
+        done = len(batch.Results(out).done())
+        print(f"interrupted: {done} trials are recorded in {out}; continue with --resume", file=sys.stderr)
+        return 130
     report.write(scenario, out, records)
     print(report.text(scenario, out, records))
     if failed:
@@ -127,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --workers)")
     run.add_argument("--resume", action="store_true", help="run only the trials missing from --out")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--gui", action="store_true", help="watch the PyBullet scene (localization, one worker)")
     run.set_defaults(func=cmd_run)
 
     check = sub.add_parser("check", help="validate a scenario file without running it")

@@ -30,14 +30,15 @@ def agents_figure(
     q: np.ndarray,
     bodies_points: dict[int, np.ndarray],
     path: str | Path,
+    box: tuple[Sequence[float], Sequence[float]] | None = None,
 ) -> Path:
     """Save a 3-D PNG of agents on the Panda at configuration ``q`` (7,) [rad].
 
     bodies_points maps a paper link number to its agents (n, 3) in that link's
     frame [m]. Draws the links' collision meshes faintly, the skeleton through
     the link-frame origins to the end-effector point, each frame's axes
-    (x red, y green, z blue), and the agents coloured by link.
-    Moves the arm to ``q`` (kinematically).
+    (x red, y green, z blue), the agents coloured by link, and the edges of
+    ``box`` = (lower, upper) dashed in red if given. Moves the arm to ``q``.
     """
     links = list(range(1, N_LINKS + 1))
     states = panda.link_states(q, links, np.zeros((N_LINKS, 3)))
@@ -65,6 +66,13 @@ def agents_figure(
         ax.scatter(*world.T, s=6, color=LINK_COLOURS.get(k, OTHER_COLOUR), depthshade=False,
                    label=f"{panda.link_name(k)} ({len(world)} agents)")
 
+    if box is not None:
+        corners = np.array(np.meshgrid(*zip(*box), indexing="ij")).reshape(3, -1).T
+        for a in range(8):
+            for b in range(a + 1, 8):
+                if np.count_nonzero(corners[a] != corners[b]) == 1:  # an edge
+                    ax.plot(*corners[[a, b]].T, "--", color="#c0392b", linewidth=0.8)
+        plotted.append(corners)
     everything = np.vstack(plotted)
     centre = (everything.max(axis=0) + everything.min(axis=0)) / 2
     half = (everything.max(axis=0) - everything.min(axis=0)).max() / 2 + 0.02

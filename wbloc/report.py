@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from wbloc import plots
 from wbloc.batch import Results
 from wbloc.scenario import Scenario
@@ -31,7 +33,23 @@ def figures(scenario: Scenario, out: Path, records: list[dict]) -> list[Path]:
     trajectories = {n: curves[f"path/{n}"] for n in names if f"path/{n}" in curves}
     if scenario.kind == "planar" and trajectories:
         paths += plots.planar_trajectories(scenario, scenario.target_density(), trajectories, out / "trajectories")
+    if scenario.kind != "planar" and trajectories:
+        paths.append(_agents_picture(scenario, trajectories, out / "agents.png"))
     return paths
+
+
+def _agents_picture(scenario: Scenario, trajectories: dict[str, np.ndarray], path: Path) -> Path:
+    """Fig. 1: the agents of the variant with the most agent-carrying links, at trial 0's start."""
+    from wbloc import rigs
+    from wbloc.render import agents_figure
+    from wbloc.robots.panda import Panda
+
+    variant = max((scenario.variant(n) for n in trajectories), key=lambda v: (len(v.links), v.agents))
+    with Panda(base_position=scenario.robot.base) as panda:
+        agents = rigs.make_agents(panda, variant, scenario.run.seed)
+        points = {b.link: b.points for b in agents.bodies if b.name != "ee"}
+        box = scenario.target_box()
+        return agents_figure(panda, trajectories[variant.name][0], points, path, (box.lower, box.upper))
 
 
 def _ci(v: list[float] | None, digits: int = 2) -> str:

@@ -11,14 +11,13 @@ are called around every physics step; the touch detectors of
 from __future__ import annotations
 
 from pathlib import Path
-from types import TracebackType
 from typing import Protocol, Sequence
 
 import numpy as np
 import pybullet
 import pybullet_data
 
-from wbloc.bullet import connect
+from wbloc.bullet import ClientOwner, connect
 from wbloc.robots.panda import ARM_JOINTS, FINGER_JOINTS, Panda
 from wbloc.scenario import BallConfig, WorldConfig
 
@@ -35,7 +34,7 @@ class StepObserver(Protocol):
     def after_step(self) -> None: ...
 
 
-class World:
+class World(ClientOwner):
     """Floor, fixed-base Panda and balls in one PyBullet client, with gravity.
 
     physics_hz: physics rate [Hz]; control_dt: control tick [s] used by
@@ -103,16 +102,6 @@ class World:
             self.client.disconnect()
             self._closed = True
 
-    def __enter__(self) -> World:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # -------------------------------------------------------------------- time
     @property

@@ -13,7 +13,6 @@ centre-of-mass frame (``[0:2]``); points on links are given in that frame.
 from __future__ import annotations
 
 from pathlib import Path
-from types import TracebackType
 from typing import Sequence
 import xml.etree.ElementTree as ET
 
@@ -23,7 +22,7 @@ import pybullet_data
 import trimesh
 from pybullet_utils.bullet_client import BulletClient
 
-from wbloc.bullet import connect
+from wbloc.bullet import ClientOwner, connect
 from wbloc.robots.base import JointLimits, LinkStates
 
 URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
@@ -59,7 +58,7 @@ def _origin(element: ET.Element | None) -> np.ndarray:
     return pose
 
 
-class Panda:
+class Panda(ClientOwner):
     """A fixed-base Panda loaded from ``pybullet_data``'s ``franka_panda/panda.urdf``.
 
     client: the PyBullet client to load into; if None, the Panda creates and
@@ -179,16 +178,6 @@ class Panda:
             self.client.disconnect()
         self._closed = True
 
-    def __enter__(self) -> Panda:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ------------------------------------------------------------ link numbers
     @staticmethod
