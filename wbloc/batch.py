@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-import numba
 import numpy as np
 from tqdm import tqdm
 
+from wbloc import kernels
 from wbloc.scenario import Scenario
 from wbloc.trial import TrialResult, run_coverage_trial
 
@@ -44,7 +44,7 @@ def _safe_job(scenario: Scenario, variant: str, trial: int, threads: int = 1) ->
 
     ``threads``: numba threads of the trial's kernels (the records do not depend on it).
     """
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    kernels.set_threads(threads)
     try:
         return run_job(scenario, variant, trial)
     except Exception as exc:  # noqa: BLE001 - any failure of one trial is data

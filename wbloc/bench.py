@@ -16,10 +16,9 @@ import sys
 import time
 from dataclasses import replace
 
-import numba
 import numpy as np
 
-from wbloc import rigs
+from wbloc import kernels, rigs
 from wbloc.scenario import SCENARIO_DIR, Scenario, load
 from wbloc.trial import make_explorer, trial_seed
 
@@ -56,12 +55,13 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
     planar = load(SCENARIO_DIR / "planar_x.toml")
     fast = _with_backend(cube, "numba")
     rates = {}
+    threads = kernels.set_threads(threads)
     for n in sorted({1, threads}):
-        numba.set_num_threads(n)
+        kernels.set_threads(n)
         rates[n] = {"wholebody": _rate(fast, "links5-7", steps, repeats),
                     "ee": _rate(fast, "ee", steps, repeats)[0],
                     "planar": _rate(_with_backend(planar, "numba"), "active", steps, repeats)[0]}
-    numba.set_num_threads(1)
+    kernels.set_threads(1)
     ref_steps = max(10, steps // 10)
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
     best = rates[threads]
@@ -116,7 +116,7 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
 
 def main(args: argparse.Namespace) -> int:
     if args.realtime:
-        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        kernels.set_threads(args.threads)
         r = realtime_factor(args.realtime)
         if args.json:
             print(json.dumps(r))

@@ -2,16 +2,34 @@
 
 Every kernel works on 3-D arrays; a 2-D grid is viewed as (nx, ny, 1), whose
 singleton axis adds nothing to the stencil, the footprint or the gradient.
+
+Threads: results do not depend on their number. wbloc sets numba to one
+thread when imported, unless NUMBA_NUM_THREADS is set: on a shared or busy
+machine, spinning OpenMP threads of several processes slowed a tick 25-fold.
+Ask for more with ``numba.set_num_threads`` (or ``wbloc run --threads``).
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
 
 from wbloc.grid import Grid
+
+
+
+def set_threads(n: int) -> int:
+    """Use n numba threads (at most the number available); returns the number set."""
+    n = max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n
+
+
+if "NUMBA_NUM_THREADS" not in os.environ:
+    set_threads(1)
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 

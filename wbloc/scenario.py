@@ -329,9 +329,11 @@ def parse(data: dict, name: str, base_dir: Path) -> Scenario:
         raise ScenarioError(f"robot.kind: must be one of {', '.join(map(repr, _ROBOTS))}")
     if not isinstance(data["variants"], list):
         raise ScenarioError("variants: expected an array of tables ([[variants]])")
+    if not isinstance(data.get("name", name), str) or not data.get("name", name):
+        raise ScenarioError("name: expected a non-empty string")
     sections = {key: build(cls, data.get(key, {}), key) for key, cls in _SECTIONS.items()}
     scenario = Scenario(
-        name=data.get("name", name) if isinstance(data.get("name", name), str) else name,
+        name=data.get("name", name),
         kind=kind,
         robot=build(_ROBOTS[robot["kind"]], robot, "robot"),
         variants=tuple(build(Variant, v, f"variants[{i}]") for i, v in enumerate(data["variants"])),
