@@ -26,7 +26,7 @@ def test_heat_conserved_without_source(grid: Grid) -> None:
     dt, alpha = 0.5, 2e-4
     explicit = F.heat_step_explicit(grid, u0, zero, alpha, 1.0, dt)
     exact = F.DctHeatSolver(grid, alpha, 1.0, dt).step(u0, zero)
-    shape3 = FieldKernels(grid, 1.0, 1, 1.0).shape3
+    shape3 = FieldKernels(grid, 1.0, 1).shape3
     fast, tmp = u0.copy().reshape(shape3), np.zeros(shape3)
     kernels._diffuse(fast, zero.reshape(shape3), alpha * dt / 8 / grid.cell**2, 0.0, 8, tmp)  # even: in fast
     fast = fast.reshape(grid.shape)

@@ -22,9 +22,9 @@ from wbloc.grid import Grid, sample_multilinear
 Backend = Literal["numba", "numpy"]
 Solver = Literal["explicit", "dct"]
 
-#: The RBF footprint is truncated to a ball of this many standard deviations
-#: (in 3-D it holds 99.3 % of the footprint's mass, 99.8 % in 2-D).
-FOOTPRINT_CUTOFF = 3.5
+#: The RBF footprint is truncated to a box of +- this many standard deviations
+#: per axis (it holds 99.2 % of the footprint's mass in 3-D, 99.5 % in 2-D).
+FOOTPRINT_CUTOFF = 3.0
 
 
 def rbf_footprint(sq_dist: np.ndarray, eps: float) -> np.ndarray:
@@ -37,24 +37,18 @@ def eps_from_sigma(sigma: float) -> float:
     return 1.0 / (math.sqrt(2.0) * sigma)
 
 
-def footprint_cutoff_sq(eps: float) -> float:
-    """Squared radius [m^2] of the ball the footprint is truncated to."""
-    return (FOOTPRINT_CUTOFF / (math.sqrt(2.0) * eps)) ** 2
-
-
 def footprint_radius_cells(grid: Grid, eps: float) -> int:
-    """Half-width in cells of the box around the truncated footprint."""
-    return max(1, math.ceil(math.sqrt(footprint_cutoff_sq(eps)) / grid.cell))
+    """Half-width in cells of the truncated footprint's box, around the agent's cell."""
+    return max(1, math.ceil(FOOTPRINT_CUTOFF / (math.sqrt(2.0) * eps) / grid.cell))
 
 
 def stamp_coverage(grid: Grid, coverage: np.ndarray, points: np.ndarray, eps: float, dt: float) -> float:
     """Eq. 7 over one tick: c_i += phi(x - x_i) dt for each agent, summed into ``coverage``.
 
-    Plain per-agent loop over the cells of each footprint's truncation ball.
-    Returns the integral of what was added.
+    Plain per-agent loop over each footprint's truncated box. Returns the
+    integral of what was added.
     """
     radius = footprint_radius_cells(grid, eps)
-    cutoff_sq = footprint_cutoff_sq(eps)
     axes = grid.axes()
     lower = np.array(grid.lower)
     added = 0.0
@@ -65,8 +59,7 @@ def stamp_coverage(grid: Grid, coverage: np.ndarray, points: np.ndarray, eps: fl
             lo, hi = max(0, centre[k] - radius), min(grid.shape[k], centre[k] + radius + 1)
             box.append(slice(lo, hi) if lo < hi else slice(0, 0))
         local = np.meshgrid(*[axes[k][box[k]] - x[k] for k in range(grid.dim)], indexing="ij")
-        sq_dist = sum(a**2 for a in local)
-        phi = np.where(sq_dist <= cutoff_sq, rbf_footprint(sq_dist, eps) * dt, 0.0)
+        phi = rbf_footprint(sum(a**2 for a in local), eps) * dt
         coverage[tuple(box)] += phi
         added += float(phi.sum())
     return added * grid.cell_volume
@@ -194,8 +187,7 @@ class HeatField:
         self._dct = DctHeatSolver(grid, alpha, beta, dt) if solver == "dct" else None
         self._n_sub = explicit_substeps(grid, alpha, dt)
         if backend == "numba":
-            self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps),
-                                                footprint_cutoff_sq(self.eps))
+            self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
             shape3 = self.kernels.shape3
             self._u_next = np.zeros(grid.shape)  # the heat step's ping-pong partner of u
             self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source)]
@@ -227,7 +219,7 @@ class HeatField:
         explicit = self._dct is None
         h = self.dt / self._n_sub
         self.coverage_integral, integral_sq = kernels.field_step(
-            cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, k.cutoff_sq, self.dt,
+            cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
             self.coverage_integral, g.cell_volume, self.alpha * h / g.cell**2, self.beta * h, self._n_sub, explicit,
             min(numba.get_num_threads(), g.shape[0]))
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial

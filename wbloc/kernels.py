@@ -36,7 +36,7 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 @_jit
 def _axis_factors(x, lower, cell, n, radius, eps2, f):
-    """The footprint's factors exp(-eps2 d^2) along one axis into f[:hi-lo]; returns lo, hi.
+    """The footprint's factors exp(-eps2 d^2) along one axis into f[:hi-lo]; returns lo, hi, their sum.
 
     Successive cells differ by cell in d, so f_{i+1} = f_i r_i with
     r_{i+1} = r_i exp(-2 eps2 cell^2): two exponentials per axis.
@@ -45,75 +45,55 @@ def _axis_factors(x, lower, cell, n, radius, eps2, f):
     lo = max(0, c - radius)
     hi = min(n, c + radius + 1)
     if lo >= hi:
-        return lo, hi
+        return lo, hi, 0.0
     d = lower + (lo + 0.5) * cell - x
     value = math.exp(-eps2 * d * d)
     ratio = math.exp(-eps2 * (2.0 * d * cell + cell * cell))
     step = math.exp(-2.0 * eps2 * cell * cell)
+    total = 0.0
     for i in range(hi - lo):
         f[i] = value
+        total += value
         value *= ratio
         ratio *= step
-    return lo, hi
+    return lo, hi, total
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _stamp(cov, lower, cell, pts, eps2, radius, cutoff_sq, weight, chunks):
-    """Add weight * phi(x - x_a) to every cell within the truncation ball of each agent.
+def _stamp(cov, lower, cell, pts, eps2, radius, weight, chunks):
+    """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
 
-    Returns the sum added. The separable factors are computed once per agent;
-    threads then share slabs along x, each adding the agents in their order,
-    so every cell receives the same additions in the same order whatever
-    ``chunks`` is.
+    The separable factors are computed once per agent; threads then share
+    slabs along x, each adding the agents in their order, so every cell
+    receives the same additions in the same order whatever ``chunks`` is.
     """
     nx, ny, nz = cov.shape
     n, width = pts.shape[0], 2 * radius + 1
     fx, fy, fz = np.empty((n, width)), np.empty((n, width)), np.empty((n, width))
     box = np.empty((n, 6), dtype=np.int64)
+    total = 0.0
     for a in range(n):
-        x0, x1 = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx[a])
-        y0, y1 = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy[a])
-        z0, z1 = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz[a])
+        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx[a])
+        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy[a])
+        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz[a])
         if x0 >= x1 or y0 >= y1 or z0 >= z1:
             x1 = x0  # nothing of this footprint is on the grid
+        else:
+            total += weight * sx * sy * sz  # the footprint is separable, and so is its sum
         box[a, 0], box[a, 1], box[a, 2], box[a, 3], box[a, 4], box[a, 5] = x0, x1, y0, y1, z0, z1
-    partial = np.zeros(chunks)
     for c in numba.prange(chunks):
         lo_c, hi_c = c * nx // chunks, (c + 1) * nx // chunks
-        acc = 0.0
         for a in range(n):
-            px, py, pz = pts[a, 0], pts[a, 1], pts[a, 2]
             x0, x1 = max(box[a, 0], lo_c), min(box[a, 1], hi_c)
-            y0, y1, z0, z1 = box[a, 2], box[a, 3], box[a, 4], box[a, 5]
+            y0, y1, z0, nk = box[a, 2], box[a, 3], box[a, 4], box[a, 5] - box[a, 4]
+            fza = fz[a]
             for i in range(x0, x1):
-                dx = lower[0] + (i + 0.5) * cell - px
                 wi = weight * fx[a, i - box[a, 0]]
                 for j in range(y0, y1):
-                    dy = lower[1] + (j + 0.5) * cell - py
-                    dxy = dx * dx + dy * dy
-                    if dxy > cutoff_sq:
-                        continue
-                    k0, k1 = z0, z1  # shrink to the cells inside the ball
-                    while k0 < k1:
-                        dz = lower[2] + (k0 + 0.5) * cell - pz
-                        if dxy + dz * dz <= cutoff_sq:
-                            break
-                        k0 += 1
-                    while k1 > k0:
-                        dz = lower[2] + (k1 - 0.5) * cell - pz
-                        if dxy + dz * dz <= cutoff_sq:
-                            break
-                        k1 -= 1
                     wij = wi * fy[a, j - y0]
-                    row = cov[i, j]
-                    for k in range(k0, k1):
-                        v = wij * fz[a, k - z0]
-                        row[k] += v
-                        acc += v
-        partial[c] = acc
-    total = 0.0
-    for c in range(chunks):
-        total += partial[c]
+                    row = cov[i, j, z0 : z0 + nk]
+                    for k in range(nk):
+                        row[k] += wij * fza[k]
     return total
 
 
@@ -218,14 +198,13 @@ def _sample(u, lower, cell, pts, val, grad):
 class FieldKernels:
     """The fast path's constants for one grid: the 3-D shape, padded points."""
 
-    def __init__(self, grid: Grid, eps: float, radius: int, cutoff_sq: float):
+    def __init__(self, grid: Grid, eps: float, radius: int):
         self.dim = grid.dim
         self.shape3 = tuple(grid.shape) + (1,) * (3 - grid.dim)
         self.lower = np.array(tuple(grid.lower) + (0.0,) * (3 - grid.dim))
         self.cell = grid.cell
         self.eps2 = eps * eps
         self.radius = radius
-        self.cutoff_sq = cutoff_sq
         self._pad = 0.5 * grid.cell  # z of 2-D points: the centre of the single layer
 
     def points3(self, points: np.ndarray) -> np.ndarray:
@@ -363,15 +342,15 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
 
 
 @_jit
-def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, cutoff_sq, dt, cov_integral, cell_volume, coef,
-               beta_h, n_sub, explicit, chunks):
+def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
+               n_sub, explicit, chunks):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
 
     Returns the coverage integral after the tick and the integral of
     max(e, 0)^2; with ``explicit`` the new temperature is in u (even n_sub)
     or tmp (odd), as in _diffuse.
     """
-    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, cutoff_sq, dt, chunks) * cell_volume
+    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
     integral_sq = _source(p, cov, inv_total, s) * cell_volume
     if explicit:

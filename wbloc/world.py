@@ -76,9 +76,9 @@ class World(ClientOwner):
         self._steps = 0
         self._ticks = 0
         self._kinematic_s = 0.0  # [s] of robot time spent in kinematic ticks
-        self._q_lower = self.panda.limits.lower
-        self._q_upper = self.panda.limits.upper
-        self._qd_max = self.panda.limits.velocity
+        self._q_lower = self.panda.limits.lower.tolist()
+        self._q_upper = self.panda.limits.upper.tolist()
+        self._qd_max = self.panda.limits.velocity.tolist()
         self._forces = self.panda.effort_limits.tolist()
         # Bound client methods: BulletClient builds a new partial on every attribute access.
         self._step_simulation = self.client.stepSimulation
@@ -218,28 +218,28 @@ class World(ClientOwner):
         )
         self.command(np.zeros(len(ARM_JOINTS)))
 
-    def safe_velocity(self, q_dot: np.ndarray, q: np.ndarray) -> np.ndarray:
+    def safe_velocity(self, q_dot: Sequence[float], q: Sequence[float]) -> list[float]:
         """``q_dot`` [rad/s] clipped to the velocity limits and so that no joint crosses
         ``panda.limits`` within the next control tick from ``q`` [rad]."""
         horizon = self._steps_in_tick(self._ticks) * self.dt_physics
-        q_dot = np.clip(q_dot, (self._q_lower - q) / horizon, (self._q_upper - q) / horizon)
-        return np.clip(q_dot, -self._qd_max, self._qd_max)
+        # plain Python: several times faster than numpy on 7-vectors, once per tick
+        return [max(-m, min(m, max((lo - x) / horizon, min((hi - x) / horizon, v))))
+                for v, x, lo, hi, m in zip(q_dot, q, self._q_lower, self._q_upper, self._qd_max)]
 
     def command(self, q_dot: np.ndarray) -> np.ndarray:
         """Drive the 7 arm joints at ``q_dot`` [rad/s] (VELOCITY_CONTROL within the effort limits).
 
         The command is first made safe (:meth:`safe_velocity`); returns what was sent.
         """
-        q_dot = np.asarray(q_dot, dtype=float)
-        if q_dot.shape != (len(ARM_JOINTS),):
-            raise ValueError(f"q_dot must have shape (7,), got {q_dot.shape}")
-        q = np.array([s[0] for s in self._get_joint_states(self.robot_id, ARM_JOINTS)])
-        sent = self.safe_velocity(q_dot, q)
+        if len(q_dot) != len(ARM_JOINTS):
+            raise ValueError(f"q_dot must have 7 entries, got {len(q_dot)}")
+        q = [s[0] for s in self._get_joint_states(self.robot_id, ARM_JOINTS)]
+        sent = self.safe_velocity(np.asarray(q_dot, dtype=float).tolist(), q)
         self._motor_array(
             self.robot_id, ARM_JOINTS, pybullet.VELOCITY_CONTROL,
-            targetVelocities=sent.tolist(), forces=self._forces,
+            targetVelocities=sent, forces=self._forces,
         )
-        return sent
+        return np.array(sent)
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q [rad], q_dot [rad/s], tau [N m]) of the 7 arm joints; tau is the applied motor torque."""
