@@ -72,3 +72,11 @@ def test_budget_ends_an_unlucky_trial() -> None:
     s = replace(s, ball=replace(s.ball, position=(0.70, 0.20, 0.14)))  # a far corner
     r = run_localization_trial(s, "ee", 0).record
     assert not r["found"] and r["time_s"] is None and r["link"] is None
+
+
+def test_no_false_torque_detection_over_30_s_of_exploration() -> None:
+    """The explorer drives the arm for 30 s of robot time with the ball out of reach."""
+    from wbloc.bench import realtime_factor
+
+    r = realtime_factor(30.0)
+    assert r["false_detections"] == 0 and r["robot_s"] == 30.0

@@ -106,8 +106,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ScenarioError(f"DIR: {out} is not a wbloc run directory (no run.json)")
     scenario = _stored_scenario(out)
     records = batch.Results(out).latest()
-    for path in report.figures(scenario, out, records):
-        print(path)
+    report.write(scenario, out, records)
+    print(report.text(scenario, out, records))
     return 0
 
 
@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("scenario")
     check.set_defaults(func=cmd_check)
 
-    plot = sub.add_parser("plot", help="(re)draw the figures of a run directory")
+    plot = sub.add_parser("plot", help="(re)write the summary and figures of a run directory")
     plot.add_argument("dir")
     plot.set_defaults(func=cmd_plot)
 

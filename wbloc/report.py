@@ -85,11 +85,11 @@ def markdown(scenario: Scenario, s: dict) -> str:
         "|---|---|---|---|---|---|---|", *rows, ""])
 
 
-def write(scenario: Scenario, out: Path, records: list[dict]) -> None:
+def write(scenario: Scenario, out: Path, records: list[dict]) -> list[Path]:
     s = summary(scenario, records)
     (out / "summary.json").write_text(json.dumps(s, indent=1, allow_nan=False) + "\n")
     (out / "summary.md").write_text(markdown(scenario, s))
-    figures(scenario, out, records)
+    return figures(scenario, out, records)
 
 
 def _localization_text(scenario: Scenario, out: Path, s: dict) -> str:

@@ -63,14 +63,23 @@ def _planar_bodies(arm: PlanarArm, variant: Variant) -> list[Body]:
     return bodies
 
 
+#: Sampled agents and link volumes per process, by (links, count, seed) and link: the
+#: URDF is fixed, so every trial of a batch reuses them instead of sampling again.
+_SAMPLES: dict[tuple, list[np.ndarray]] = {}
+_VOLUMES: dict[int, float] = {}
+
+
 def _panda_bodies(panda: Panda, variant: Variant, seed: int) -> list[Body]:
     """Blue-noise agents on the collision surfaces, spaced evenly across the variant's links."""
     bodies = []
     if variant.links:
-        points = sample_surfaces([panda.mesh(k) for k in variant.links], variant.agents, seed)
-        for k, pts in zip(variant.links, points):
-            bodies.append(Body(panda.link_name(k), k, pts, panda.com(k), panda.volume(k),
-                               k in variant.active_links))
+        key = (variant.links, variant.agents, seed)
+        if key not in _SAMPLES:
+            _SAMPLES[key] = sample_surfaces([panda.mesh(k) for k in variant.links], variant.agents, seed)
+        for k, pts in zip(variant.links, _SAMPLES[key]):
+            if k not in _VOLUMES:
+                _VOLUMES[k] = panda.volume(k)
+            bodies.append(Body(panda.link_name(k), k, pts, panda.com(k), _VOLUMES[k], k in variant.active_links))
     if variant.ee_agent:
         bodies.append(Body("ee", 7, panda.ee_point[None], panda.ee_point, POINT_VOLUME, True))
     return bodies
