@@ -82,3 +82,12 @@ def test_a_failing_trial_is_recorded_and_the_rest_finish(small_scenario, tmp_pat
     monkeypatch.setattr(batch, "run_job", real)
     assert main(["run", str(path), "--out", str(out), "--quiet", "--resume"]) == 0
     assert len(batch.Results(out).done()) == 9
+
+
+def test_localization_records_identical_for_one_and_two_workers(small_scenario, tmp_path) -> None:
+    path = small_scenario("localization", ("world", "budget_s", "2.0"), trials=2)
+    for k in ("1", "2"):
+        assert main(["run", str(path), "--out", str(tmp_path / k), "--quiet", "--workers", k,
+                     "--variant", "ee", "--variant", "links5-7"]) in (0,)
+    assert _records(tmp_path / "1") == _records(tmp_path / "2")
+    assert (tmp_path / "1" / "touch-ee--0.png").stat().st_size > 1000

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,6 +31,10 @@ def _fails(capsys, argv: list[str], *needles: str) -> str:
     (("field", "solver", '"magic"'), ("field.solver", "'explicit'", "'dct'")),
     (("robot", "lengths", "[]"), ("robot", "lengths")),
     (("control", "weighting", "1"), ("control.weighting", "'local'")),
+    (("field", "alpha", "inf"), ("field.alpha", "finite")),
+    (("field", "beta", "nan"), ("field.beta", "finite")),
+    (("target", "image", '"x.png"\nlower = [0.0]'), ("target.lower", "2 values")),
+    (("", "name", '"../elsewhere"'), ("name", "output folder")),
 ])
 def test_bad_scenario_exits_2_naming_the_field(small_scenario, tmp_path, capsys, edit, needles) -> None:
     path = small_scenario("planar_x", edit)
@@ -103,3 +106,15 @@ def test_run_writes_records_curves_summary_and_figures(small_scenario, tmp_path,
     # a second run into the same directory must not clobber it
     assert main(["run", str(path), "--out", str(out), "--quiet"]) == 2
     assert main(["plot", str(out)]) == 0
+
+
+def test_duplicate_link_in_a_variant_is_refused(small_scenario, capsys) -> None:
+    path = small_scenario("planar_x")
+    text = path.read_text().replace("active_links = [3]", "active_links = [3, 3]")
+    path.write_text(text)
+    _fails(capsys, ["check", str(path)], "variants[2]", "twice")
+
+
+def test_explicit_heat_step_that_would_not_finish_is_refused(small_scenario, capsys) -> None:
+    path = small_scenario("cube_kinematic", ("field", "alpha", "1.0"))  # 1200 substeps per tick
+    _fails(capsys, ["check", str(path)], "field.alpha", "substeps", "dct")

@@ -27,8 +27,18 @@ def test_wrench_is_net_force_and_moment_about_com() -> None:
 
 def test_manipulability_is_product_of_singular_values() -> None:
     J = np.random.default_rng(0).normal(size=(6, 7))
-    assert control.manipulability(J) == pytest.approx(np.prod(np.linalg.svd(J, compute_uv=False)))
+    assert control.manipulability(J) == pytest.approx(np.sqrt(np.linalg.det(J @ J.T)))
     assert control.manipulability(np.zeros((3, 7))) == 0.0
+
+
+def test_manipulability_of_a_link_driven_by_fewer_joints_than_task_rows() -> None:
+    """Panda link 5 in 6-D: 5 driving joints, det(J J^T) = 0, mu from the driving columns."""
+    J = np.zeros((6, 7))
+    J[:, :5] = np.random.default_rng(1).normal(size=(6, 5))
+    assert np.linalg.det(J @ J.T) == pytest.approx(0.0, abs=1e-9)
+    mu = control.manipulability(J)
+    assert mu == pytest.approx(np.sqrt(np.linalg.det(J[:, :5].T @ J[:, :5])))
+    assert mu > 0.01
 
 
 def test_consensus_is_weighted_pseudo_inverse() -> None:

@@ -25,6 +25,8 @@ from wbloc.scenario import SCENARIO_DIR, load
     (("target", "upper", "[0.85, 0.25, 0.6]"), ("target", "reach")),
     (("world", "physics_hz", "100.0"), ("world.physics_hz", ">= 240")),
     (("world", "budget_s", "0.0"), ("world.budget_s", "> 0")),
+    (("run", "dt", "0.001"), ("run.dt", "physics step")),
+    (("detector", "threshold", "[nan]"), ("detector.threshold", "finite")),
 ])
 def test_bad_localization_scenario_exits_2(small_scenario, tmp_path, capsys, edit, needles) -> None:
     path = small_scenario("localization", edit)

@@ -33,8 +33,6 @@ class RandomExplorer:
         self._direction /= np.linalg.norm(self._direction)
         self._decay = np.exp(-dt / CORRELATION_TIME)
         self._lead = int(np.flatnonzero(agents.active)[0])
-        body = agents.bodies[self._lead]
-        self._rows = slice(0, robot.dim) if body.is_point else slice(None)
 
     def tick(self, q: np.ndarray) -> Tick:
         states = self.robot.link_states(q, self.agents.links, self.agents.coms)

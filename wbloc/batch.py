@@ -172,10 +172,14 @@ def _results(scenario: Scenario, jobs: list[Job], executor: Executor | None,
         for variant, trial in jobs:
             yield _safe_job(scenario, variant, trial, threads)
         return
-    futures: list[Future] = [executor.submit(_safe_job, scenario, v, t, threads) for v, t in jobs]
+    futures: dict[Future, Job] = {executor.submit(_safe_job, scenario, v, t, threads): (v, t) for v, t in jobs}
     try:
         for fut in as_completed(futures):
-            yield fut.result()
+            try:
+                yield fut.result()
+            except Exception as exc:  # noqa: BLE001 - the worker itself died (crash, OOM, lost node)
+                variant, trial = futures[fut]
+                yield {"variant": variant, "trial": trial, "error": f"worker lost: {type(exc).__name__}: {exc}"}
     finally:
         for fut in futures:
             fut.cancel()

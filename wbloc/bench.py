@@ -12,7 +12,6 @@ import argparse
 import json
 import resource
 import statistics
-import sys
 import time
 from dataclasses import replace
 
@@ -78,11 +77,14 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
                           "ee_steps_per_s": round(rates[1]["ee"], 1),
                           "planar_active_steps_per_s": round(rates[1]["planar"], 1)},
         "max_abs_q_dot_difference": diff,
-        "agents": len(rigs.make_agents(rigs.make_robot(cube.robot), cube.variant("links5-7"), 0)),
+        "agents": cube.variant("links5-7").agents,
         "grid": list(cube.grid.shape),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
 
+
+#: Largest |q_dot| difference [rad/s] accepted between the fast path and the reference.
+AGREEMENT = 1e-6
 
 #: Where the real-time benchmark hides its ball: out of the Panda's reach, never touched.
 UNREACHABLE = (3.0, 3.0, 0.5)
@@ -127,9 +129,10 @@ def main(args: argparse.Namespace) -> int:
                   f"({r['false_detections']} false detections)")
         return 0
     r = measure(args.steps, args.repeats, args.threads)
+    r["agree"] = agree = r["max_abs_q_dot_difference"] <= AGREEMENT
     if args.json:
         print(json.dumps(r))
-        return 0
+        return 0 if agree else 1
     one, n = r["single_thread"], r["threads"]
     print(f"3-D control step, {r['agents']} active agents on links 5-7, grid {r['grid']}, "
           f"median of {args.repeats} x {args.steps} steps:")
@@ -140,6 +143,7 @@ def main(args: argparse.Namespace) -> int:
           f"{r['planar_active_steps_per_s']:>12.1f}  steps/s")
     print(f"  {'whole body (reference)':<26}{r['reference_wholebody_steps_per_s']:>12.1f}{'':>12}  steps/s"
           f"  -> fast is {r['speedup_vs_reference']}x")
-    print(f"fast and reference q_dot agree to {r['max_abs_q_dot_difference']:.2e} rad/s; "
-          f"peak RSS {r['peak_rss_mb']} MB", file=sys.stderr if args.json else sys.stdout)
-    return 0
+    verdict = "agree" if agree else f"DISAGREE (more than {AGREEMENT:g})"
+    print(f"fast and reference q_dot {verdict}: largest difference {r['max_abs_q_dot_difference']:.2e} rad/s; "
+          f"peak RSS {r['peak_rss_mb']} MB")
+    return 0 if agree else 1

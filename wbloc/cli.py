@@ -71,15 +71,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.scheduler and args.executor != "dask":
         raise ScenarioError("--scheduler: needs --executor dask")
     if args.executor == "dask":
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise ScenarioError("--executor: dask needs the extra: pip install 'wbloc[dask]'") from None
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            raise ScenarioError("--executor: dask needs the extra: pip install 'wbloc[dask]'")
     scenario = _scenario_from_args(args)
     if args.gui:
-        if args.workers > 1 or args.executor != "process":
-            raise ScenarioError("--gui: watch one trial at a time (no --workers, no --executor dask)")
         scenario = replace(scenario, world=replace(scenario.world, gui=True))
+    if scenario.world.gui and (args.workers > 1 or args.executor != "process"):
+        raise ScenarioError("--gui / world.gui: watch one trial at a time (no --workers, no --executor dask)")
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     _prepare_out(scenario, Path(args.scenario), out, args.resume)
     try:
@@ -90,8 +90,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         done = len(batch.Results(out).done())
         print(f"interrupted: {done} trials are recorded in {out}; continue with --resume", file=sys.stderr)
         return 130
-    report.write(scenario, out, records)
-    print(report.text(scenario, out, records))
+    print(report.text(scenario, out, records, report.write(scenario, out, records)))
     if failed:
         print(f"{failed} trial(s) failed: see the 'error' field in {out / 'trials.jsonl'}", file=sys.stderr)
         return 1
@@ -106,8 +105,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ScenarioError(f"DIR: {out} is not a wbloc run directory (no run.json)")
     scenario = _stored_scenario(out)
     records = batch.Results(out).latest()
-    report.write(scenario, out, records)
-    print(report.text(scenario, out, records))
+    print(report.text(scenario, out, records, report.write(scenario, out, records)))
     return 0
 
 

@@ -10,6 +10,7 @@ raise ``ValueError``, which is rewrapped with the table's path.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from typing import Any, Literal, get_args, get_origin
@@ -95,6 +96,8 @@ def _convert(hint: Any, value: Any, path: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"{path}: expected a number, got {_kind(value)}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{path}: must be a finite number, got {value}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):

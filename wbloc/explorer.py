@@ -22,7 +22,8 @@ class ControlGains:
 
     weighting: agent weights, eq. 11 ("local") or uniform.
     damping:   lambda [m] of the damped consensus (eq. 18).
-    speed:     linear speed [m/s] of the fastest active body's COM before joint limits.
+    speed:     [m/s] norm of the linear part of the largest desired twist (eq. 14);
+               the least-squares consensus and damping make the achieved speed lower.
     moment_scale: [1/m] unit of the moment arm in eq. 14's identity inertia.
     """
 

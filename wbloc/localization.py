@@ -78,12 +78,11 @@ def explore(world: World, explorer, detector, ball: int, budget_s: float) -> Exp
     curve, path = [], [world.joint_state()[0]]
     false_detections, others, in_false = 0, set(), False
     for tick in range(int(round(budget_s / world.control_dt))):
-        q = world.joint_state()[0]
-        command = explorer.tick(q)
+        command = explorer.tick(world.joint_state()[0])
         world.command(command.q_dot)
         world.tick()
         curve.append(command.ergodicity)
-        path.append(q)
+        path.append(world.joint_state()[0])
         others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
         touch = detector.check()
         if touch is not None and touch.on_ball:

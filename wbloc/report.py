@@ -19,17 +19,17 @@ def summary(scenario: Scenario, records: list[dict]) -> dict:
     return coverage_summary(scenario, records)
 
 
-def figures(scenario: Scenario, out: Path, records: list[dict]) -> list[Path]:
-    """Every figure the run supports, as PNG and PDF in ``out``."""
-    curves = Results(out).gather_curves(scenario)
+def figures(scenario: Scenario, out: Path, records: list[dict], s: dict, curves: dict[str, np.ndarray]) -> list[Path]:
+    """Every figure the run supports, as PNG and PDF in ``out``; ``s`` is the summary."""
     names = [v.name for v in scenario.variants]
     paths = []
     if scenario.kind == "localization":
-        s = summary(scenario, records)
         paths += plots.survival(s, out / "survival")
         paths += plots.touch_times(records, names, scenario.world.budget_s, out / "touch_times")
-    paths += plots.metric_curves(curves, names, scenario.run.dt, out / "ergodicity",
-                                f"{scenario.name}: coverage ({scenario.run.steps} steps)")
+        title = f"{scenario.name}: coverage until the touch"
+    else:
+        title = f"{scenario.name}: coverage ({scenario.run.steps} steps)"
+    paths += plots.metric_curves(curves, names, scenario.run.dt, out / "ergodicity", title)
     trajectories = {n: curves[f"path/{n}"] for n in names if f"path/{n}" in curves}
     if scenario.kind == "planar" and trajectories:
         paths += plots.planar_trajectories(scenario, scenario.target_density(), trajectories, out / "trajectories")
@@ -85,11 +85,13 @@ def markdown(scenario: Scenario, s: dict) -> str:
         "|---|---|---|---|---|---|---|", *rows, ""])
 
 
-def write(scenario: Scenario, out: Path, records: list[dict]) -> list[Path]:
+def write(scenario: Scenario, out: Path, records: list[dict]) -> dict:
+    """summary.json, summary.md, curves.npz and the figures; returns the summary."""
     s = summary(scenario, records)
     (out / "summary.json").write_text(json.dumps(s, indent=1, allow_nan=False) + "\n")
     (out / "summary.md").write_text(markdown(scenario, s))
-    return figures(scenario, out, records)
+    figures(scenario, out, records, s, Results(out).gather_curves(scenario))
+    return s
 
 
 def _localization_text(scenario: Scenario, out: Path, s: dict) -> str:
@@ -112,8 +114,8 @@ def _localization_text(scenario: Scenario, out: Path, s: dict) -> str:
     return "\n".join(lines)
 
 
-def text(scenario: Scenario, out: Path, records: list[dict]) -> str:
-    s = summary(scenario, records)
+def text(scenario: Scenario, out: Path, records: list[dict], s: dict) -> str:
+    """The short human summary printed at the end of a run; ``s`` is the summary."""
     if scenario.kind == "localization":
         return _localization_text(scenario, out, s)
     lines = [f"{scenario.name}: {len(records)} records in {out}/trials.jsonl",

@@ -119,6 +119,10 @@ class PandaRobotConfig:
 
 RobotConfig = PlanarRobotConfig | PandaRobotConfig
 
+#: Limits that keep a scenario runnable on one machine.
+MAX_CELLS = 10_000_000
+MAX_SUBSTEPS = 1000
+
 #: The Panda's reach from its shoulder (joint 2 axis, 0.333 m above the base) [m].
 PANDA_SHOULDER_HEIGHT = 0.333
 PANDA_REACH = 0.855
@@ -189,6 +193,9 @@ class Variant:
             raise ValueError(f"name {self.name!r}: use letters, digits, '-' and '_'")
         if not self.active_links and not self.ee_agent:
             raise ValueError(f"variant {self.name!r} has nothing active (set active_links or ee_agent)")
+        for key, links in (("active_links", self.active_links), ("passive_links", self.passive_links)):
+            if len(set(links)) != len(links):
+                raise ValueError(f"variant {self.name!r}: {key} lists a link twice")
         both = set(self.active_links) & set(self.passive_links)
         if both:
             raise ValueError(f"variant {self.name!r}: link {min(both)} is both active and passive")
@@ -230,6 +237,8 @@ class Scenario:
             raise ScenarioError(f"grid.shape: a {self.robot.kind} robot needs a {dim}-D grid")
         if (self.kind == "planar") != (self.robot.kind == "planar"):
             raise ScenarioError(f"robot.kind: {self.robot.kind!r} does not fit kind = {self.kind!r}")
+        self._check_target(dim)
+        self._check_cost()
         for i, v in enumerate(self.variants):
             bad = [k for k in v.links if not 1 <= k <= self.robot.n_links]
             if bad:
@@ -239,6 +248,35 @@ class Scenario:
             self._check_reach()
         if self.kind == "localization":
             self._check_ball()
+
+    def _check_target(self, dim: int) -> None:
+        t = self.target
+        for key in ("lower", "upper"):
+            value = getattr(t, key)
+            if value is not None and len(value) != dim:
+                raise ScenarioError(f"target.{key}: needs {dim} values for a {dim}-D grid, got {len(value)}")
+        if t.lower is not None and t.upper is not None and not all(lo < hi for lo, hi in zip(t.lower, t.upper)):
+            raise ScenarioError("target: lower must be below upper on every axis")
+        for key in ("means", "sigmas"):
+            if any(len(v) != dim for v in getattr(t, key)):
+                raise ScenarioError(f"target.{key}: each entry needs {dim} values for a {dim}-D grid")
+
+    def _check_cost(self) -> None:
+        """Refuse set-ups that would not finish: huge grids, absurd substep counts, ticks shorter than physics."""
+        from wbloc.field import explicit_substeps
+
+        grid = self.grid.grid()
+        cells = int(np.prod(grid.shape))
+        if cells > MAX_CELLS:
+            raise ScenarioError(f"grid.shape: {cells} cells is more than {MAX_CELLS}")
+        if self.field.solver == "explicit":
+            n = explicit_substeps(grid, self.field.alpha, self.run.dt)
+            if n > MAX_SUBSTEPS:
+                raise ScenarioError(f"field.alpha: the explicit heat step would need {n} substeps per tick (at most "
+                                    f"{MAX_SUBSTEPS}); lower alpha or dt, or use solver = \"dct\"")
+        if self.kind == "localization" and self.run.dt < 1.0 / self.world.physics_hz:
+            raise ScenarioError(f"run.dt: a control tick of {self.run.dt:g} s is shorter than one physics step "
+                                f"(1 / world.physics_hz = {1 / self.world.physics_hz:g} s)")
 
     def target_box(self) -> Box:
         """Where the target lives: a uniform target's [lower, upper] (clipped to the grid), else the grid."""
@@ -329,11 +367,14 @@ def parse(data: dict, name: str, base_dir: Path) -> Scenario:
         raise ScenarioError(f"robot.kind: must be one of {', '.join(map(repr, _ROBOTS))}")
     if not isinstance(data["variants"], list):
         raise ScenarioError("variants: expected an array of tables ([[variants]])")
-    if not isinstance(data.get("name", name), str) or not data.get("name", name):
-        raise ScenarioError("name: expected a non-empty string")
+    label = data.get("name", "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in name).lstrip("."))
+    if not isinstance(label, str) or not label or not all(ch.isalnum() or ch in "-_." for ch in label) \
+            or label.startswith("."):
+        raise ScenarioError(f"name: use letters, digits, '-', '_' and '.' (it names the output folder), "
+                            f"got {label!r}")
     sections = {key: build(cls, data.get(key, {}), key) for key, cls in _SECTIONS.items()}
     scenario = Scenario(
-        name=data.get("name", name),
+        name=label,
         kind=kind,
         robot=build(_ROBOTS[robot["kind"]], robot, "robot"),
         variants=tuple(build(Variant, v, f"variants[{i}]") for i, v in enumerate(data["variants"])),

@@ -29,7 +29,7 @@ class TrialResult:
 
 def trial_seed(root_seed: int, trial: int) -> int:
     """The seed of trial ``trial``: shared by all variants, independent of worker count and order."""
-    return int(np.random.SeedSequence(root_seed, spawn_key=(trial,)).generate_state(1)[0])
+    return int(np.random.SeedSequence(root_seed, spawn_key=(trial,)).generate_state(1, np.uint64)[0])
 
 
 def make_explorer(scenario: Scenario, robot, variant_name: str, trial: int = 0) -> Explorer | RandomExplorer:
