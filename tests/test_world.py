@@ -91,7 +91,8 @@ def test_joints_stop_at_the_limits(world: World) -> None:
 
 
 def test_dynamic_ball_is_held_in_place_until_touched(world: World) -> None:
-    ball = world.add_ball_config(BallConfig(dynamic=True), position=(0.0, 0.6, 0.3))
+    cfg = BallConfig(dynamic=True)
+    ball = world.add_ball((0.0, 0.6, 0.3), cfg.radius, cfg.mass, cfg.dynamic)
     assert world.client.getDynamicsInfo(ball, -1)[0] == pytest.approx(0.057)
     start = world.ball_position(ball)
     world.step(480)  # 2 s

@@ -15,18 +15,13 @@ from wbloc import rigs
 from wbloc.contact import ContactDetector, Touch, make_detector, other_collisions
 from wbloc.render import render_scene
 from wbloc.scenario import Scenario
-from wbloc.trial import TrialResult, make_explorer, trial_seed
+from wbloc.trial import BALL, SENSOR_NOISE, TrialResult, make_explorer, trial_seed, trial_stream
 from wbloc.world import World
 
 #: Clearance between the ball and the robot's start configuration [m].
 START_CLEARANCE = 0.01
 #: Self-collision is checked every this many ticks (it costs about 0.1 ms).
 SELF_CHECK_EVERY = 10
-
-
-def _stream(seed: int, purpose: int) -> np.random.Generator:
-    """Independent generators of one trial: 1 = ball position, 2 = sensor noise (3 = random baseline)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(purpose,)))
 
 
 def place_ball(world: World, scenario: Scenario, rng: np.random.Generator, max_tries: int = 1000) -> np.ndarray:
@@ -104,14 +99,14 @@ def run_localization_trial(scenario: Scenario, variant_name: str, trial: int, sn
         start_rng = np.random.default_rng(seed)
         q0 = rigs.initial_configuration(panda, scenario.target_box(), start_rng)
         world.reset_arm(q0)
-        centre = place_ball(world, scenario, _stream(seed, 1))
+        centre = place_ball(world, scenario, trial_stream(seed, BALL))
         ball = world.add_ball(centre, scenario.ball.radius, scenario.ball.mass, scenario.ball.dynamic)
         while world.client.getClosestPoints(world.robot_id, ball, START_CLEARANCE):  # a fixed ball in the way
             q0 = rigs.initial_configuration(panda, scenario.target_box(), start_rng)
             world.reset_arm(q0)
         truth = ContactDetector(world, ball)
         detector = truth if scenario.detector.kind == "contact" else make_detector(
-            world, scenario.detector, ball, _stream(seed, 2))
+            world, scenario.detector, ball, trial_stream(seed, SENSOR_NOISE))
         run = explore(world, explorer, detector, ball, budget)
         found, first_truth = run.touch, truth.check()
         image = None

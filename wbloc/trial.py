@@ -32,6 +32,15 @@ def trial_seed(root_seed: int, trial: int) -> int:
     return int(np.random.SeedSequence(root_seed, spawn_key=(trial,)).generate_state(1, np.uint64)[0])
 
 
+#: Purposes of a trial's independent random streams (its start configuration uses the trial seed itself).
+BALL, SENSOR_NOISE, RANDOM_POLICY = 1, 2, 3
+
+
+def trial_stream(seed: int, purpose: int) -> np.random.Generator:
+    """An independent generator of a trial for one ``purpose`` (BALL, SENSOR_NOISE, RANDOM_POLICY)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(purpose,)))
+
+
 def make_explorer(scenario: Scenario, robot, variant_name: str, trial: int = 0) -> Explorer | RandomExplorer:
     """The variant's explorer on ``robot``, with a fresh field; ``trial`` seeds a random baseline."""
     variant = scenario.variant(variant_name)
@@ -40,7 +49,7 @@ def make_explorer(scenario: Scenario, robot, variant_name: str, trial: int = 0) 
                       sigma=f.sigma, dt=run.dt, solver=f.solver, backend=f.backend)
     agents = rigs.make_agents(robot, variant, scenario.run.seed)
     if variant.policy == "random":
-        rng = np.random.default_rng(np.random.SeedSequence(trial_seed(run.seed, trial), spawn_key=(3,)))
+        rng = trial_stream(trial_seed(run.seed, trial), RANDOM_POLICY)
         return RandomExplorer(robot, agents, field, scenario.gains(variant), run.dt, rng)
     return Explorer(robot, agents, field, scenario.gains(variant), run.dt)
 

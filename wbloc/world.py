@@ -19,7 +19,7 @@ import pybullet_data
 
 from wbloc.bullet import ClientOwner, connect
 from wbloc.robots.panda import ARM_JOINTS, FINGER_JOINTS, Panda
-from wbloc.scenario import BallConfig, WorldConfig
+from wbloc.scenario import WorldConfig
 
 GRAVITY = 9.81  # [m/s^2]
 PLANE_URDF = Path(pybullet_data.getDataPath()) / "plane.urdf"
@@ -176,13 +176,6 @@ class World(ClientOwner):
         if dynamic:
             self._held.append((body_id, [0.0, 0.0, body_mass * GRAVITY]))
         return body_id
-
-    def add_ball_config(self, config: BallConfig, position: Sequence[float] | None = None) -> int:
-        """Add the ball of a scenario's ``[ball]`` section at ``position`` (default: its own)."""
-        where = config.position if position is None else position
-        if where is None:
-            raise ValueError("ball position: the config has none, pass one")
-        return self.add_ball(where, config.radius, config.mass, config.dynamic)
 
     def add_outline(self, lower: Sequence[float], upper: Sequence[float], width: float = 0.003) -> None:
         """Draw the edges of the box [lower, upper] as thin visual-only bars (no collision)."""
