@@ -31,14 +31,12 @@ def test_manipulability_is_product_of_singular_values() -> None:
     assert control.manipulability(np.zeros((3, 7))) == 0.0
 
 
-def test_manipulability_of_a_link_driven_by_fewer_joints_than_task_rows() -> None:
-    """Panda link 5 in 6-D: 5 driving joints, det(J J^T) = 0, mu from the driving columns."""
+def test_manipulability_of_a_link_driven_by_fewer_joints_than_task_rows_is_zero() -> None:
+    """Eq. 16 as written: Panda link 5 in 6-D has 5 driving joints, so det(J J^T) = 0."""
     J = np.zeros((6, 7))
     J[:, :5] = np.random.default_rng(1).normal(size=(6, 5))
-    assert np.linalg.det(J @ J.T) == pytest.approx(0.0, abs=1e-9)
-    mu = control.manipulability(J)
-    assert mu == pytest.approx(np.sqrt(np.linalg.det(J[:, :5].T @ J[:, :5])))
-    assert mu > 0.01
+    assert control.manipulability(J) == pytest.approx(0.0, abs=1e-6)
+    assert control.manipulability(J[:3]) > 0.01  # a 3-row (translation) task is not degenerate
 
 
 def test_consensus_is_weighted_pseudo_inverse() -> None:

@@ -51,17 +51,15 @@ def body_wrenches(forces: np.ndarray, positions: np.ndarray, coms: np.ndarray, o
 
 
 def manipulability(jacobian: np.ndarray) -> float:
-    """Eq. 16: Yoshikawa's index mu = sqrt(det(J J^T)), over the joints that move the body.
+    """Eq. 16: Yoshikawa's index mu = sqrt(det(J J^T)).
 
-    A link driven by fewer joints than its task has rows (Panda links 1-5 in
-    6-D) has det(J J^T) = 0 whatever its posture; there mu is taken as
-    sqrt(det(J_k^T J_k)) with J_k the driving (non-zero) columns. Both are the
-    product of the singular values of J_k, equal where eq. 16 is not degenerate.
+    Taken literally: a link moved by fewer joints than its task has rows
+    (Panda links 1-5 in 6-D) has mu = 0 in every posture, so it weighs
+    nothing in the consensus and only covers. This is the paper's formula and
+    reproduces its findings (docs/architecture.md gives the measured effect of
+    the alternative).
     """
-    driving = jacobian[:, np.any(jacobian != 0, axis=0)]
-    if driving.size == 0:
-        return 0.0
-    return float(np.prod(np.linalg.svd(driving, compute_uv=False)))
+    return float(np.sqrt(max(np.linalg.det(jacobian @ jacobian.T), 0.0)))
 
 
 def body_weight(volume: float, jacobian: np.ndarray) -> float:

@@ -286,28 +286,6 @@ def agent_command(u, grid_lower, pts, act_index, act_owner, coms, body_index, ja
 
 
 @_jit
-def _manipulability(J):
-    """Eq. 16 over the driving (non-zero) columns, as wbloc.control.manipulability."""
-    rows, cols = J.shape
-    driving = np.empty((rows, cols))
-    m = 0
-    for c in range(cols):
-        nonzero = False
-        for r in range(rows):
-            nonzero = nonzero or J[r, c] != 0.0
-        if nonzero:
-            driving[:, m] = J[:, c]
-            m += 1
-    if m == 0:
-        return 0.0
-    sv = np.linalg.svd(np.ascontiguousarray(driving[:, :m]))[1]
-    mu = 1.0
-    for v in sv:
-        mu *= v
-    return mu
-
-
-@_jit
 def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damping, speed, limits, q, dt):
     n_bodies, n = body_index.size, q.size
     top = 0.0
@@ -319,7 +297,8 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
     scale = speed / top if top > 0 else 1.0
     weights = np.empty(n_bodies)
     for b in range(n_bodies):
-        weights[b] = volumes[b] * _manipulability(jac_all[body_index[b], : rows[b]])
+        Jb = jac_all[body_index[b], : rows[b]]
+        weights[b] = volumes[b] * math.sqrt(max(np.linalg.det(Jb @ Jb.T), 0.0))
     wsum = weights.sum()
     q_dot = np.zeros(n)
     if not wsum > 0:
