@@ -85,14 +85,20 @@ def _panda_bodies(panda: Panda, variant: Variant, seed: int) -> list[Body]:
     return bodies
 
 
+#: Start configurations keep every joint this fraction of its range away from its limits:
+#: a start folded against a joint stop leaves the consensus nowhere to go.
+START_LIMIT_MARGIN = 0.1
+
+
 def initial_configuration(robot: Robot, box: Box, rng: np.random.Generator, max_tries: int = 100_000) -> np.ndarray:
-    """A uniformly drawn valid start: limits respected, the explored part inside ``box`` (the target's).
+    """A uniformly drawn valid start: joints clear of their limits, the explored part inside ``box``.
 
     Planar: the final link inside; Panda: the end-effector inside, links clear of floor and each other.
     """
     lim = robot.limits
+    margin = START_LIMIT_MARGIN * (lim.upper - lim.lower)
     for _ in range(max_tries):
-        q = rng.uniform(lim.lower, lim.upper)
+        q = rng.uniform(lim.lower + margin, lim.upper - margin)
         if isinstance(robot, PlanarArm):
             if box.contains(robot.link_corners(q)[-1]).all():
                 return q
