@@ -9,7 +9,18 @@ from typing import Callable
 
 import pytest
 
+from wbloc.cli import main
 from wbloc.scenario import SCENARIO_DIR
+
+
+def fails_with(capsys: pytest.CaptureFixture, argv: list[str], *needles: str) -> str:
+    """Run the CLI expecting exit status 2 and one stderr line holding every needle."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for n in needles:
+        assert n in err, err
+    return err
 
 
 def edit_toml(text: str, section: str, key: str, value: str) -> str:

@@ -9,17 +9,10 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import fails_with
+
 from wbloc.cli import main
 from wbloc.scenario import SCENARIO_DIR
-
-
-def _fails(capsys, argv: list[str], *needles: str) -> str:
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for n in needles:
-        assert n in err, err
-    return err
 
 
 @pytest.mark.parametrize("edit,needles", [
@@ -38,26 +31,26 @@ def _fails(capsys, argv: list[str], *needles: str) -> str:
 ])
 def test_bad_scenario_exits_2_naming_the_field(small_scenario, tmp_path, capsys, edit, needles) -> None:
     path = small_scenario("planar_x", edit)
-    _fails(capsys, ["check", str(path)], *needles)
+    fails_with(capsys, ["check", str(path)], *needles)
     out = tmp_path / "out"
-    _fails(capsys, ["run", str(path), "--out", str(out)], *needles)
+    fails_with(capsys, ["run", str(path), "--out", str(out)], *needles)
     assert not out.exists()
 
 
 def test_malformed_toml_and_missing_file(tmp_path, capsys) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("kind = 'planar'\n[grid\n")
-    _fails(capsys, ["check", str(bad)], "malformed TOML")
-    _fails(capsys, ["check", str(tmp_path / "nope.toml")], "cannot read")
+    fails_with(capsys, ["check", str(bad)], "malformed TOML")
+    fails_with(capsys, ["check", str(tmp_path / "nope.toml")], "cannot read")
 
 
 def test_bad_arguments_exit_2(small_scenario, tmp_path, capsys) -> None:
     path = small_scenario("planar_x")
     out = tmp_path / "out"
-    _fails(capsys, ["run", str(path), "--out", str(out), "--variant", "bogus"], "--variant", "bogus", "active")
-    _fails(capsys, ["run", str(path), "--out", str(out), "--trials", "0"], "--trials")
-    _fails(capsys, ["run", str(path), "--out", str(out), "--trials", "x"], "--trials")
-    _fails(capsys, ["run", str(path), "--out", str(out), "--workers", "0"], "--workers")
+    fails_with(capsys, ["run", str(path), "--out", str(out), "--variant", "bogus"], "--variant", "bogus", "active")
+    fails_with(capsys, ["run", str(path), "--out", str(out), "--trials", "0"], "--trials")
+    fails_with(capsys, ["run", str(path), "--out", str(out), "--trials", "x"], "--trials")
+    fails_with(capsys, ["run", str(path), "--out", str(out), "--workers", "0"], "--workers")
     assert not out.exists()
 
 
@@ -112,9 +105,9 @@ def test_duplicate_link_in_a_variant_is_refused(small_scenario, capsys) -> None:
     path = small_scenario("planar_x")
     text = path.read_text().replace("active_links = [3]", "active_links = [3, 3]")
     path.write_text(text)
-    _fails(capsys, ["check", str(path)], "variants[2]", "twice")
+    fails_with(capsys, ["check", str(path)], "variants[2]", "twice")
 
 
 def test_explicit_heat_step_that_would_not_finish_is_refused(small_scenario, capsys) -> None:
     path = small_scenario("cube_kinematic", ("field", "alpha", "1.0"))  # 1200 substeps per tick
-    _fails(capsys, ["check", str(path)], "field.alpha", "substeps", "dct")
+    fails_with(capsys, ["check", str(path)], "field.alpha", "substeps", "dct")

@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wbloc.cli import main
+from conftest import fails_with
+
 from wbloc.localization import run_localization_trial
 from wbloc.scenario import SCENARIO_DIR, load
 
@@ -31,11 +32,7 @@ from wbloc.scenario import SCENARIO_DIR, load
 def test_bad_localization_scenario_exits_2(small_scenario, tmp_path, capsys, edit, needles) -> None:
     path = small_scenario("localization", edit)
     out = tmp_path / "out"
-    assert main(["run", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for n in needles:
-        assert n in err, err
+    fails_with(capsys, ["run", str(path), "--out", str(out)], *needles)
     assert not out.exists()
 
 

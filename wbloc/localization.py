@@ -70,14 +70,16 @@ def explore(world: World, explorer, detector, ball: int, budget_s: float) -> Exp
     detector is re-armed, and a run of consecutive false ticks counts as one
     false detection. The first detection on the ball ends the run.
     """
-    curve, path = [], [world.joint_state()[0]]
+    q = world.joint_state()[0]
+    curve, path = [], [q]
     false_detections, others, in_false = 0, set(), False
     for tick in range(int(round(budget_s / world.control_dt))):
-        command = explorer.tick(world.joint_state()[0])
+        command = explorer.tick(q)
         world.command(command.q_dot)
         world.tick()
+        q = world.joint_state()[0]
         curve.append(command.ergodicity)
-        path.append(world.joint_state()[0])
+        path.append(q)
         others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
         touch = detector.check()
         if touch is not None and touch.on_ball:
