@@ -91,3 +91,20 @@ def test_localization_records_identical_for_one_and_two_workers(small_scenario, 
                      "--variant", "ee", "--variant", "links5-7"]) in (0,)
     assert _records(tmp_path / "1") == _records(tmp_path / "2")
     assert (tmp_path / "1" / "touch-ee--0.png").stat().st_size > 1000
+
+
+def test_sigint_stops_cleanly_and_resume_completes(small_scenario, tmp_path) -> None:
+    path = small_scenario("planar_x", steps=200, trials=6)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "wbloc", "run", str(path), "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    records = out / "trials.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not records.exists() or len(records.read_text().splitlines()) < 2):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "--resume" in err and "Traceback" not in err
+    assert main(["run", str(path), "--out", str(out), "--quiet", "--resume"]) == 0
+    assert len(batch.Results(out).done()) == 18
+    assert len(records.read_text().splitlines()) == 18
