@@ -36,5 +36,5 @@ def test_fast_tick_equals_reference_tick(scenario_name, variant, weighting) -> N
         q = q + ref.q_dot * base.run.dt
         moved = max(moved, np.abs(ref.q_dot).max())
     for robot, _ in pairs:
-        getattr(robot, "close", lambda: None)()
+        robot.close()
     assert moved > 1e-3  # the arm does move

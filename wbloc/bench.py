@@ -44,7 +44,7 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
                 q_dots.append(tick.q_dot)
             rates.append(steps / (time.perf_counter() - start))
     finally:
-        getattr(robot, "close", lambda: None)()
+        robot.close()
     return statistics.median(rates), np.array(q_dots)
 
 

@@ -185,7 +185,9 @@ class HeatField:
         self.metric_initial = ergodic_metric(grid, self.target, self.target)
         self.ergodicity = 1.0
         self._dct = DctHeatSolver(grid, alpha, beta, dt) if solver == "dct" else None
-        self._n_sub = explicit_substeps(grid, alpha, dt)
+        self._n_sub = explicit_substeps(grid, alpha, dt) if solver == "explicit" else 1
+        h = dt / self._n_sub
+        self._coef, self._beta_h = alpha * h / grid.cell**2, beta * h  # per explicit substep
         if backend == "numba":
             self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
             shape3 = self.kernels.shape3
@@ -217,10 +219,9 @@ class HeatField:
         k, g = self.kernels, self.grid
         cov3, p3, s3 = self._views3
         explicit = self._dct is None
-        h = self.dt / self._n_sub
         self.coverage_integral, integral_sq = kernels.field_step(
             cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
-            self.coverage_integral, g.cell_volume, self.alpha * h / g.cell**2, self.beta * h, self._n_sub, explicit,
+            self.coverage_integral, g.cell_volume, self._coef, self._beta_h, self._n_sub, explicit,
             min(numba.get_num_threads(), g.shape[0]))
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial
         self._source_scale = scale = 1.0 / integral_sq if integral_sq > 0 else 0.0

@@ -19,6 +19,7 @@ from wbloc import targets
 from wbloc.config import bounded, build
 from wbloc.errors import ScenarioError
 from wbloc.explorer import ControlGains
+from wbloc.field import explicit_substeps
 from wbloc.grid import Box, Grid
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -263,8 +264,6 @@ class Scenario:
 
     def _check_cost(self) -> None:
         """Refuse set-ups that would not finish: huge grids, absurd substep counts, ticks shorter than physics."""
-        from wbloc.field import explicit_substeps
-
         grid = self.grid.grid()
         cells = int(np.prod(grid.shape))
         if cells > MAX_CELLS:

@@ -71,7 +71,7 @@ def run_coverage_trial(scenario: Scenario, variant_name: str, trial: int) -> Tri
             curve[k] = tick.ergodicity
             path[k + 1] = q
     finally:
-        getattr(robot, "close", lambda: None)()
+        robot.close()
     record = {
         "variant": variant_name,
         "trial": trial,

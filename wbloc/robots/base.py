@@ -59,3 +59,7 @@ class Robot(Protocol):
     def link_states(
         self, q: np.ndarray, links: Sequence[int], points: np.ndarray
     ) -> LinkStates: ...
+
+    def close(self) -> None:
+        """Release what the robot holds (a PyBullet client); idempotent."""
+        ...
