@@ -15,7 +15,7 @@ from wbloc.robots.base import LinkStates
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sampling import sample_surfaces
 
-FD_STEP = 1e-3  # [rad]; link frames are float32, so smaller steps amplify rounding
+FD_STEP = 1e-4  # [rad]
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +61,7 @@ def test_fingers_are_closed(panda: Panda) -> None:
 def test_com_matches_pybullet(panda: Panda) -> None:
     client, body = panda.client, panda.body_id
     for q in random_configurations(panda, 3, seed=1):
+        panda.set_configuration(q)
         for k in range(1, 7):
             states = panda.link_states(q, [k], panda.com(k)[None])
             centre = client.getLinkState(body, k - 1)[0]
@@ -76,6 +77,7 @@ def test_com_matches_pybullet(panda: Panda) -> None:
 def test_ee_point_is_the_grasp_target(panda: Panda) -> None:
     for q in random_configurations(panda, 2, seed=2):
         states = panda.link_states(q, [7], panda.ee_point[None])
+        panda.set_configuration(q)
         target = panda.client.getLinkState(panda.body_id, 11, computeForwardKinematics=1)[4]
         np.testing.assert_allclose(states.point[0], target, atol=1e-6)
 
@@ -83,6 +85,7 @@ def test_ee_point_is_the_grasp_target(panda: Panda) -> None:
 def test_link_states_report_link_frames_not_com_frames(panda: Panda) -> None:
     q = random_configurations(panda, 1, seed=3)[0]
     states = panda.link_states(q, [5, 6, 7], np.zeros((3, 3)))
+    panda.set_configuration(q)
     assert isinstance(states, LinkStates)
     assert states.jacobian.shape == (3, 6, 7)
     for row, k in enumerate([5, 6, 7]):
@@ -110,14 +113,31 @@ def test_com_jacobians_match_finite_differences(panda: Panda) -> None:
             np.testing.assert_allclose(jacobian[:, 3:, j], angular, atol=1e-3)
 
 
-def test_reading_at_the_current_configuration_keeps_velocities(panda: Panda) -> None:
+@pytest.mark.parametrize("base", [(0.0, 0.0, 0.0), (0.35, -0.2, 0.12)])
+def test_compiled_kinematics_equal_pybullet(base) -> None:
+    """The compiled chain against PyBullet's forward kinematics and calculateJacobian, in float64."""
+    rng = np.random.default_rng(11)
+    with Panda(base_position=base) as panda:
+        for q in random_configurations(panda, 20, seed=12):
+            links = list(rng.permutation(np.arange(1, 8))[: rng.integers(1, 8)])
+            points = rng.normal(scale=0.1, size=(len(links), 3))
+            fast = panda.link_states(q, links, points)
+            reference = panda.link_states_pybullet(q, links, points)
+            for name, a, b in zip(LinkStates._fields, fast, reference):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_link_states_leave_the_simulation_alone(panda: Panda) -> None:
     client, body = panda.client, panda.body_id
     q = random_configurations(panda, 1, seed=5)[0]
     for j in range(N_LINKS):
         client.resetJointState(body, j, q[j], targetVelocity=0.1 * (j + 1))
-    panda.link_states(panda.joint_positions(), [7], np.zeros((1, 3)))
-    velocities = [s[1] for s in client.getJointStates(body, range(N_LINKS))]
-    np.testing.assert_allclose(velocities, 0.1 * np.arange(1, 8))
+    panda.link_states(q + 0.3, [7], np.zeros((1, 3)))
+    states = client.getJointStates(body, range(N_LINKS))
+    np.testing.assert_array_equal([s[0] for s in states], q)
+    np.testing.assert_allclose([s[1] for s in states], 0.1 * np.arange(1, 8))
+    panda.set_configuration(q)  # already there: a no-op that keeps the velocities
+    np.testing.assert_allclose([s[1] for s in client.getJointStates(body, range(N_LINKS))], 0.1 * np.arange(1, 8))
     panda.set_configuration(q + 0.01)  # a real move teleports with zero velocity
     assert all(s[1] == 0.0 for s in client.getJointStates(body, range(N_LINKS)))
 
@@ -132,6 +152,7 @@ def test_agents_stay_on_their_link_surface(panda: Panda) -> None:
     try:
         for q in random_configurations(panda, 2, seed=7):
             states = panda.link_states(q, links, np.zeros((3, 3)))
+            panda.set_configuration(q)
             for row, (k, mesh, points) in enumerate(zip(links, meshes, agents)):
                 pose = np.eye(4)
                 pose[:3, :3], pose[:3, 3] = states.rotation[row], states.origin[row]

@@ -286,6 +286,86 @@ def agent_command(u, grid_lower, pts, act_index, act_owner, coms, body_index, ja
 
 
 @_jit
+def _gram_det(J, rows):
+    """det(J J^T) of the first ``rows`` rows of J, by Gaussian elimination with partial pivoting."""
+    G = J[:rows] @ J[:rows].T
+    det = 1.0
+    for c in range(rows):
+        pivot = c
+        for r in range(c + 1, rows):
+            if abs(G[r, c]) > abs(G[pivot, c]):
+                pivot = r
+        if G[pivot, c] == 0.0:
+            return 0.0
+        if pivot != c:
+            for k in range(rows):
+                G[c, k], G[pivot, k] = G[pivot, k], G[c, k]
+            det = -det
+        det *= G[c, c]
+        for r in range(c + 1, rows):
+            f = G[r, c] / G[c, c]
+            for k in range(c, rows):
+                G[r, k] -= f * G[c, k]
+    return det
+
+
+@_jit
+def _damped_least_squares(A, rhs, free, damping, out):
+    """out = (B^T B + damping^2 I)^-1 B^T rhs with B = A * free (columns masked).
+
+    With damping > 0 the n x n normal matrix is positive definite and is
+    solved by Cholesky: the same solution as the reference's SVD form
+    (wbloc.control.consensus_velocity), whose gain s / (s^2 + lambda^2) it
+    equals mode by mode; squaring A costs a relative error of about
+    1e-16 (|A| / lambda)^2 (1e-13 at lambda = 0.05 m). Without damping it
+    falls back to the SVD pseudo-inverse.
+    """
+    m, n = A.shape
+    if damping <= 0.0:
+        U, sv, Vt = np.linalg.svd(A * free, full_matrices=False)
+        proj = U.T @ rhs
+        out[:] = 0.0
+        for j in range(sv.size):
+            if sv[0] > 0 and sv[j] > sv[0] * 1e-12:
+                out += Vt[j] * (proj[j] / sv[j])
+        out *= free  # frozen columns are zero: only round-off lands there
+        return
+    L = np.zeros((n, n))
+    for i in range(n):
+        out[i] = 0.0
+        for r in range(m):
+            out[i] += A[r, i] * rhs[r]
+        out[i] *= free[i]
+        for j in range(i + 1):
+            acc = 0.0
+            for r in range(m):
+                acc += A[r, i] * A[r, j]
+            L[i, j] = acc * free[i] * free[j]
+        L[i, i] += damping * damping
+    for j in range(n):  # Cholesky in place, lower triangle
+        d = L[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        d = math.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            acc = L[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+    for i in range(n):  # L y = A^T rhs
+        acc = out[i]
+        for k in range(i):
+            acc -= L[i, k] * out[k]
+        out[i] = acc / L[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        acc = out[i]
+        for k in range(i + 1, n):
+            acc -= L[k, i] * out[k]
+        out[i] = acc / L[i, i]
+
+
+@_jit
 def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damping, speed, limits, q, dt):
     n_bodies, n = body_index.size, q.size
     top = 0.0
@@ -297,8 +377,7 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
     scale = speed / top if top > 0 else 1.0
     weights = np.empty(n_bodies)
     for b in range(n_bodies):
-        Jb = jac_all[body_index[b], : rows[b]]
-        weights[b] = volumes[b] * math.sqrt(max(np.linalg.det(Jb @ Jb.T), 0.0))
+        weights[b] = volumes[b] * math.sqrt(max(_gram_det(jac_all[body_index[b]], rows[b]), 0.0))
     wsum = weights.sum()
     q_dot = np.zeros(n)
     if not wsum > 0:
@@ -317,12 +396,7 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
             i += 1
     free = np.ones(n)
     for _ in range(n):  # limited_consensus: freeze joints that would cross a limit, solve again
-        U, sv, Vt = np.linalg.svd(A * free, full_matrices=False)
-        proj = U.T @ rhs
-        q_dot[:] = 0.0
-        for j in range(sv.size):
-            if sv[0] > 0 and sv[j] > sv[0] * 1e-12:
-                q_dot += Vt[j] * (sv[j] / (sv[j] ** 2 + damping**2) * proj[j])
+        _damped_least_squares(A, rhs, free, damping, q_dot)
         ratio = 0.0
         for j in range(n):
             ratio = max(ratio, abs(q_dot[j]) / limits[2, j])

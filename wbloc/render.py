@@ -38,7 +38,7 @@ def agents_figure(
     frame [m]. Draws the links' collision meshes faintly, the skeleton through
     the link-frame origins to the end-effector point, each frame's axes
     (x red, y green, z blue), the agents coloured by link, and the edges of
-    ``box`` = (lower, upper) dashed in red if given. Moves the arm to ``q``.
+    ``box`` = (lower, upper) dashed in red if given.
     """
     links = list(range(1, N_LINKS + 1))
     states = panda.link_states(q, links, np.zeros((N_LINKS, 3)))

@@ -120,4 +120,5 @@ def _panda_start_ok(panda: Panda, box: Box, q: np.ndarray) -> bool:
         return False
     if np.any(states.origin[2:, 2] < panda.base_position[2] + FLOOR_CLEARANCE) or ee[2] < FLOOR_CLEARANCE:
         return False
+    panda.set_configuration(q)
     return not panda.self_collision()

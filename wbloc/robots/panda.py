@@ -24,6 +24,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from wbloc.bullet import ClientOwner, connect
 from wbloc.robots.base import JointLimits, LinkStates
+from wbloc.robots.chain import SerialChain
 
 URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 LIMIT_MARGIN = 0.05  # [rad] kept clear of each soft (safety_controller) limit
@@ -107,6 +108,7 @@ class Panda(ClientOwner):
         self._self_pairs = [(a, b) for a in range(-1, n_joints) for b in range(a + 1, n_joints)
                             if abs(self.body_of(a) - self.body_of(b)) > 1]
         self._meshes: dict[int, trimesh.Trimesh] = {}
+        self._indices: dict[tuple[int, ...], np.ndarray] = {}  # paper links -> PyBullet indices
 
     def _parse_urdf(self, root: ET.Element, joint_index: dict[str, int]) -> None:
         """Limits, the rigid parts of link 7's body and their collision meshes, from the URDF."""
@@ -124,6 +126,11 @@ class Panda(ClientOwner):
             velocity=np.array([float(a["velocity"]) for a in limit]),
         )
         self._effort_limits = np.array([float(a["effort"]) for a in limit])
+        self._chain = SerialChain(
+            np.array([_origin(j.find("origin")) for j in arm]),
+            np.array([[float(v) for v in j.find("axis").get("xyz").split()] for j in arm]),
+            self.base_position,
+        )
 
         # Link frames rigidly attached to panda_link7 (fixed joints and the closed
         # fingers, whose prismatic joints sit at 0), as poses in the link-7 frame.
@@ -222,23 +229,45 @@ class Panda(ClientOwner):
         points: (L, 3) one body-fixed point per link, in its URDF link frame [m].
         The Jacobian (L, 6, 7) maps arm joint velocities to the point's linear
         velocity and the link's angular velocity in the world frame.
+        Kinematics of the URDF's chain (:mod:`wbloc.robots.chain`): the
+        simulation is neither read nor moved. :meth:`link_states_pybullet`
+        is the same through PyBullet.
+        """
+        q = np.asarray(q, dtype=float)
+        key = tuple(links)
+        indices = self._indices.get(key)
+        if indices is None:
+            indices = self._indices[key] = np.array([self.bullet_link(k) for k in key], dtype=np.int64)
+        points = np.ascontiguousarray(points, dtype=float)
+        if q.shape != (N_LINKS,) or points.shape != (len(indices), 3):
+            raise ValueError(f"need q (7,) and points ({len(indices)}, 3), got {q.shape} and {points.shape}")
+        return self._chain.states(q, indices, points)
+
+    def link_states_pybullet(self, q: np.ndarray, links: Sequence[int], points: np.ndarray) -> LinkStates:
+        """:meth:`link_states` through PyBullet, the reference: teleports the arm to ``q``.
+
+        Link frames are composed in float64 from the centre-of-mass frame
+        (``getLinkState[0:2]``) and the local inertial frame (``[2:4]``):
+        PyBullet's own URDF-frame fields (``[4:6]``) are rounded to float32.
         """
         self.set_configuration(q)
         points = np.asarray(points, dtype=float)
         indices = [self.bullet_link(k) for k in links]
-        if points.shape != (len(indices), 3):
-            raise ValueError(f"points must have shape ({len(indices)}, 3), got {points.shape}")
         states = self._get_link_states(self.body_id, indices, computeForwardKinematics=1)
-        origin = np.array([s[4] for s in states])
-        rotation = np.array([self._matrix(s[5]) for s in states]).reshape(-1, 3, 3)
+        rotation, origin = [], []
+        for s in states:
+            com_rot = np.array(self._matrix(s[1])).reshape(3, 3)
+            local_rot = np.array(self._matrix(s[3])).reshape(3, 3)
+            rot = com_rot @ local_rot.T  # frame = com * inertial^-1
+            rotation.append(rot)
+            origin.append(np.array(s[0]) - rot @ np.array(s[2]))
+        rotation, origin = np.array(rotation), np.array(origin)
         q_dof = np.asarray(q, dtype=float).tolist() + _FINGERS_CLOSED
         rows = []
         for index, point in zip(indices, points.tolist()):
-            linear, angular = self._jacobian(
-                self.body_id, index, point, q_dof, _ZEROS_DOF, _ZEROS_DOF
-            )
+            linear, angular = self._jacobian(self.body_id, index, point, q_dof, _ZEROS_DOF, _ZEROS_DOF)
             rows.append(linear + angular)
-        jacobian = np.ascontiguousarray(np.array(rows).reshape(-1, 6, _N_DOF)[:, :, :N_LINKS])
+        jacobian = np.array(rows).reshape(-1, 6, _N_DOF)[:, :, :N_LINKS]
         world = (rotation @ points[:, :, None])[:, :, 0] + origin
         return LinkStates(rotation=rotation, origin=origin, point=world, jacobian=jacobian)
 
