@@ -235,6 +235,10 @@ class HeatField:
     @property
     def source(self) -> np.ndarray:
         """The normalised heat source s of the last tick (eq. 3)."""
+        if self.backend == "numba" and self._dct is None:  # the fused explicit step does not store it
+            cov3, p3, s3 = self._views3
+            total = self.coverage_integral
+            kernels._source(p3, cov3, 1.0 / total if total > 0 else 0.0, s3)
         return self._source * self._source_scale
 
     def sample(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -97,23 +97,38 @@ def _stamp(cov, lower, cell, pts, eps2, radius, weight, chunks):
     return total
 
 
+@numba.njit(inline="always")
+def _residual_sq(p, c, inv_total):
+    """max(e, 0)^2 of one cell, e = p - c / integral(c) (eqs. 9, 2, 3 before normalisation)."""
+    e = p - c * inv_total
+    return e * e if e > 0.0 else 0.0
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _source(p, cov, inv_total, out):
-    """out = max(p - cov * inv_total, 0)^2, returns its sum.
+    """out = max(p - cov * inv_total, 0)^2 (the DCT solver needs it as an array)."""
+    nx = p.shape[0]
+    for i in numba.prange(nx):
+        ps, cs, os_ = p[i].ravel(), cov[i].ravel(), out[i].ravel()
+        for m in range(ps.size):
+            os_[m] = _residual_sq(ps[m], cs[m], inv_total)
 
-    Threads share the slabs along x; slab sums are added in order, so the
-    result does not depend on the thread count.
+
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
+def _source_sum(p, cov, inv_total):
+    """Sum over cells of max(p - cov * inv_total, 0)^2.
+
+    Threads share the slabs along x and slab sums are added in order, so the
+    result does not depend on their number; within a slab the sum may be
+    vectorised (reassociated), a round-off difference from the reference.
     """
     nx = p.shape[0]
     partial = np.zeros(nx)
     for i in numba.prange(nx):
+        ps, cs = p[i].ravel(), cov[i].ravel()
         acc = 0.0
-        ps, cs, os_ = p[i].ravel(), cov[i].ravel(), out[i].ravel()
         for m in range(ps.size):
-            e = ps[m] - cs[m] * inv_total
-            v = e * e if e > 0.0 else 0.0
-            os_[m] = v
-            acc += v
+            acc += _residual_sq(ps[m], cs[m], inv_total)
         partial[i] = acc
     total = 0.0
     for i in range(nx):
@@ -122,11 +137,13 @@ def _source(p, cov, inv_total, out):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _diffuse(u, s, coef, gain, n_sub, tmp):
-    """n_sub forward-Euler substeps of u += coef * lap(u) + gain * s, ghost-copy borders.
+def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp):
+    """n_sub forward-Euler substeps of u += coef * lap(u) + gain * max(p - cov * inv_total, 0)^2.
 
-    The result is in ``u`` for even n_sub, in ``tmp`` for odd. Threads share
-    the slabs along x; every cell is computed the same way whatever their number.
+    Ghost-copy borders. The source is computed in the stencil's loop rather
+    than read from an array: one fewer array through memory. The result is
+    in ``u`` for even n_sub, in ``tmp`` for odd. Threads share the slabs
+    along x; every cell is computed the same way whatever their number.
     """
     nx, ny, nz = u.shape
     centre = 1.0 - 6.0 * coef
@@ -139,16 +156,19 @@ def _diffuse(u, s, coef, gain, n_sub, tmp):
                 jm = j - 1 if j > 0 else 0
                 jp = j + 1 if j < ny - 1 else ny - 1
                 c, xm, xp, ym, yp = a[i, j], a[im, j], a[ip, j], a[i, jm], a[i, jp]
-                sr, out = s[i, j], b[i, j]
+                pr, cr, out = p[i, j], cov[i, j], b[i, j]
                 if nz == 1:
-                    out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + 2.0 * c[0]) + gain * sr[0]
+                    out[0] = (centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + 2.0 * c[0])
+                              + gain * _residual_sq(pr[0], cr[0], inv_total))
                     continue
-                out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + c[0] + c[1]) + gain * sr[0]
+                out[0] = (centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + c[0] + c[1])
+                          + gain * _residual_sq(pr[0], cr[0], inv_total))
                 for k in range(1, nz - 1):
                     out[k] = (centre * c[k] + coef * (xm[k] + xp[k] + ym[k] + yp[k] + c[k - 1] + c[k + 1])
-                              + gain * sr[k])
+                              + gain * _residual_sq(pr[k], cr[k], inv_total))
                 e = nz - 1
-                out[e] = centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e]) + gain * sr[e]
+                out[e] = (centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e])
+                          + gain * _residual_sq(pr[e], cr[e], inv_total))
 
 
 @_jit
@@ -421,13 +441,16 @@ def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integr
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
 
     Returns the coverage integral after the tick and the integral of
-    max(e, 0)^2; with ``explicit`` the new temperature is in u (even n_sub)
-    or tmp (odd), as in _diffuse.
+    max(e, 0)^2. With ``explicit`` the new temperature is in u (even n_sub)
+    or tmp (odd), as in _diffuse, and ``s`` is not touched; otherwise ``s``
+    receives max(e, 0)^2 for the DCT solver.
     """
     cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
-    integral_sq = _source(p, cov, inv_total, s) * cell_volume
+    integral_sq = _source_sum(p, cov, inv_total) * cell_volume
     if explicit:
         scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-        _diffuse(u, s, coef, beta_h * scale, n_sub, tmp)
+        _diffuse(u, p, cov, inv_total, coef, beta_h * scale, n_sub, tmp)
+    else:
+        _source(p, cov, inv_total, s)
     return cov_integral, integral_sq
