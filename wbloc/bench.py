@@ -90,11 +90,26 @@ AGREEMENT = 1e-6
 UNREACHABLE = (3.0, 3.0, 0.5)
 
 
+class _TimedExplorer:
+    """An explorer whose ticks are timed: ``seconds`` of wall time spent in them."""
+
+    def __init__(self, explorer) -> None:
+        self.explorer, self.seconds = explorer, 0.0
+
+    def tick(self, q: np.ndarray):
+        start = time.perf_counter()
+        result = self.explorer.tick(q)
+        self.seconds += time.perf_counter() - start
+        return result
+
+
 def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
     """Robot time over wall time of one headless localization run of the default scenario.
 
     The ball is out of reach so the run lasts ``robot_seconds``: torque
     detector, physics at the scenario's rate, control at its tick, 800 agents.
+    The wall time per control tick is split into the explorer's and the rest
+    (PyBullet: physics, detection, commands, state reads).
     """
     from wbloc.contact import make_detector
     from wbloc.localization import explore
@@ -108,10 +123,14 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
         ball = world.add_ball(UNREACHABLE, s.ball.radius, s.ball.mass, s.ball.dynamic)
         detector = make_detector(world, s.detector, ball, np.random.default_rng(0))
         explorer.tick(world.joint_state()[0])  # compile
+        timed = _TimedExplorer(explorer)
         start = time.perf_counter()
-        run = explore(world, explorer, detector, ball, robot_seconds)
+        run = explore(world, timed, detector, ball, robot_seconds)
         wall = time.perf_counter() - start
+    ticks = len(run.curve)
     return {"robot_s": robot_seconds, "wall_s": round(wall, 3), "realtime_factor": round(robot_seconds / wall, 1),
+            "explorer_us_per_tick": round(timed.seconds / ticks * 1e6, 1),
+            "rest_us_per_tick": round((wall - timed.seconds) / ticks * 1e6, 1),
             "false_detections": run.false_detections, "agents": len(explorer.agents),
             "control_hz": round(1 / s.run.dt), "physics_hz": s.world.physics_hz}
 
@@ -127,6 +146,8 @@ def main(args: argparse.Namespace) -> int:
                   f"{r['physics_hz']:g} Hz, {args.threads} thread(s): {r['robot_s']:g} s of robot time in "
                   f"{r['wall_s']:.2f} s -> {r['realtime_factor']}x real time "
                   f"({r['false_detections']} false detections)")
+            print(f"per control tick: explorer {r['explorer_us_per_tick']:.0f} us, physics, detection and the "
+                  f"rest {r['rest_us_per_tick']:.0f} us")
         return 0
     r = measure(args.steps, args.repeats, args.threads)
     r["agree"] = agree = r["max_abs_q_dot_difference"] <= AGREEMENT

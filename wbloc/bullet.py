@@ -18,7 +18,8 @@ from pybullet_utils.bullet_client import BulletClient
 
 
 @contextmanager
-def _c_stdout_silenced() -> Iterator[None]:
+def c_stdout_silenced() -> Iterator[None]:
+    """Point the C-level stdout at /dev/null for the block (PyBullet's own prints)."""
     sys.stdout.flush()
     saved = os.dup(1)
     devnull = os.open(os.devnull, os.O_WRONLY)
@@ -33,7 +34,7 @@ def _c_stdout_silenced() -> Iterator[None]:
 
 def connect(gui: bool = False) -> BulletClient:
     """A new client: DIRECT (headless) unless ``gui``."""
-    with _c_stdout_silenced():
+    with c_stdout_silenced():
         return BulletClient(pybullet.GUI if gui else pybullet.DIRECT)
 
 

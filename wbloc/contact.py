@@ -19,7 +19,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from wbloc.scenario import DetectorConfig
-from wbloc.world import DOF_JOINTS, World
+from wbloc.world import World
 
 # Fields of a getContactPoints row.
 _LINK_A, _POSITION_ON_A, _NORMAL_ON_B, _DISTANCE, _NORMAL_FORCE = 3, 5, 7, 8, 9
@@ -145,7 +145,7 @@ class TorqueDetector:
         self._peak = [0.0] * _N_ARM
         self._robot = world.robot_id
         self._dt = world.dt_physics
-        self._states = world.client.getJointStates
+        self._states = world.states  # cached: the state after a step is the next one's state before
         self._inverse_dynamics = world.client.calculateInverseDynamics
         self._contacts = world.client.getContactPoints
         self._q_prev: list[float] = []
@@ -170,7 +170,7 @@ class TorqueDetector:
 
     def before_step(self) -> None:
         if self._touch is None:
-            states = self._states(self._robot, DOF_JOINTS)
+            states = self._states()
             self._q_prev = [s[0] for s in states]
             self._qd_prev = [s[1] for s in states]
 
@@ -178,7 +178,7 @@ class TorqueDetector:
         # Plain Python on 7-vectors: several times faster than numpy at this size.
         if self._touch is not None:
             return
-        states = self._states(self._robot, DOF_JOINTS)
+        states = self._states()
         qdd = [(s[1] - v) / self._dt for s, v in zip(states, self._qd_prev)]
         model = self._inverse_dynamics(self._robot, self._q_prev, self._qd_prev, qdd)
         tau = [s[3] for s in states[:_N_ARM]]

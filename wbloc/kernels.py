@@ -35,11 +35,11 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 
 @_jit
-def _axis_factors(x, lower, cell, n, radius, eps2, f):
+def _axis_factors(x, lower, cell, n, radius, eps2, step, f):
     """The footprint's factors exp(-eps2 d^2) along one axis into f[:hi-lo]; returns lo, hi, their sum.
 
     Successive cells differ by cell in d, so f_{i+1} = f_i r_i with
-    r_{i+1} = r_i exp(-2 eps2 cell^2): two exponentials per axis.
+    r_{i+1} = r_i step, step = exp(-2 eps2 cell^2): two exponentials per axis.
     """
     c = int(math.floor((x - lower) / cell))
     lo = max(0, c - radius)
@@ -49,7 +49,6 @@ def _axis_factors(x, lower, cell, n, radius, eps2, f):
     d = lower + (lo + 0.5) * cell - x
     value = math.exp(-eps2 * d * d)
     ratio = math.exp(-eps2 * (2.0 * d * cell + cell * cell))
-    step = math.exp(-2.0 * eps2 * cell * cell)
     total = 0.0
     for i in range(hi - lo):
         f[i] = value
@@ -72,10 +71,11 @@ def _stamp(cov, lower, cell, pts, eps2, radius, weight, chunks):
     fx, fy, fz = np.empty((n, width)), np.empty((n, width)), np.empty((n, width))
     box = np.empty((n, 6), dtype=np.int64)
     total = 0.0
+    step = math.exp(-2.0 * eps2 * cell * cell)
     for a in range(n):
-        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, fx[a])
-        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, fy[a])
-        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, fz[a])
+        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, step, fx[a])
+        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, step, fy[a])
+        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, step, fz[a])
         if x0 >= x1 or y0 >= y1 or z0 >= z1:
             x1 = x0  # nothing of this footprint is on the grid
         else:

@@ -17,7 +17,7 @@ import numpy as np
 import pybullet
 import pybullet_data
 
-from wbloc.bullet import ClientOwner, connect
+from wbloc.bullet import ClientOwner, c_stdout_silenced, connect
 from wbloc.robots.panda import ARM_JOINTS, FINGER_JOINTS, Panda
 from wbloc.scenario import WorldConfig
 
@@ -58,6 +58,10 @@ class World(ClientOwner):
         self.control_dt = control_dt
         self.client.setGravity(0.0, 0.0, -GRAVITY)
         self.client.setTimeStep(self.dt_physics)
+        # The direct LCP solver: exact velocity tracking where the default iterative one
+        # is off by ~1e-3 rad/s, and half the cost per step (it prints on connect).
+        with c_stdout_silenced():
+            self.client.setPhysicsEngineParameter(constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG)
         self.floor_id = self.client.loadURDF(
             str(PLANE_URDF), basePosition=list(base_position), useFixedBase=True
         )
@@ -75,6 +79,9 @@ class World(ClientOwner):
         self._held: list[tuple[int, list[float]]] = []  # (ball id, upward force [N])
         self._steps = 0
         self._ticks = 0
+        self._teleports = 0
+        self._states: list[tuple] = []
+        self._states_key: tuple[int, int, int] | None = None
         self._kinematic_s = 0.0  # [s] of robot time spent in kinematic ticks
         self._q_lower = self.panda.limits.lower.tolist()
         self._q_upper = self.panda.limits.upper.tolist()
@@ -155,6 +162,18 @@ class World(ClientOwner):
         self.reset_arm(q)
         self._kinematic_s += self.control_dt
 
+    def states(self) -> list[tuple]:
+        """``getJointStates`` of the 9 movable joints now, read at most once per physics step.
+
+        Rows are (position, velocity, reaction wrench, applied motor torque).
+        Read again after any physics step or teleport of the arm.
+        """
+        key = (self._steps, self._teleports, self.panda.teleports)
+        if key != self._states_key:
+            self._states = self._get_joint_states(self.robot_id, DOF_JOINTS)
+            self._states_key = key
+        return self._states
+
     # ------------------------------------------------------------------- balls
     def add_ball(self, position: Sequence[float], radius: float, mass: float, dynamic: bool) -> int:
         """Add a sphere of ``radius`` [m] centred at ``position`` [m]; returns its body id.
@@ -209,6 +228,7 @@ class World(ClientOwner):
         self.client.resetJointStatesMultiDof(
             self.robot_id, DOF_JOINTS, positions, targetVelocities=[[0.0]] * len(DOF_JOINTS)
         )
+        self._teleports += 1
         self.command(np.zeros(len(ARM_JOINTS)))
 
     def safe_velocity(self, q_dot: Sequence[float], q: Sequence[float]) -> list[float]:
@@ -226,7 +246,7 @@ class World(ClientOwner):
         """
         if len(q_dot) != len(ARM_JOINTS):
             raise ValueError(f"q_dot must have 7 entries, got {len(q_dot)}")
-        q = [s[0] for s in self._get_joint_states(self.robot_id, ARM_JOINTS)]
+        q = [s[0] for s in self.states()[: len(ARM_JOINTS)]]
         sent = self.safe_velocity(np.asarray(q_dot, dtype=float).tolist(), q)
         self._motor_array(
             self.robot_id, ARM_JOINTS, pybullet.VELOCITY_CONTROL,
@@ -236,7 +256,7 @@ class World(ClientOwner):
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q [rad], q_dot [rad/s], tau [N m]) of the 7 arm joints; tau is the applied motor torque."""
-        states = self._get_joint_states(self.robot_id, ARM_JOINTS)
+        states = self.states()[: len(ARM_JOINTS)]
         return (
             np.array([s[0] for s in states]),
             np.array([s[1] for s in states]),

@@ -30,7 +30,6 @@ URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 LIMIT_MARGIN = 0.05  # [rad] kept clear of each soft (safety_controller) limit
 ARM_JOINTS = tuple(range(7))  # PyBullet joint indices of panda_joint1..7
 FINGER_JOINTS = (9, 10)  # prismatic finger joints, held at 0 (closed)
-FINGER_FORCE = 20.0  # [N] holding force of each finger, the URDF effort limit
 N_LINKS = 7
 _N_DOF = 9  # movable DoF PyBullet expects in calculateJacobian: 7 arm + 2 fingers
 _ZEROS_DOF = [0.0] * _N_DOF
@@ -82,15 +81,17 @@ class Panda(ClientOwner):
         self.body_id = self.client.loadURDF(
             str(URDF_PATH), basePosition=self.base_position.tolist(), useFixedBase=True
         )
+        # Fingers closed by a [0, 0] joint limit, their motors off: cheaper for the
+        # constraint solver than holding motors, and they stay shut (to 1e-5 m).
+        self.client.setJointMotorControlArray(
+            self.body_id, FINGER_JOINTS, pybullet.VELOCITY_CONTROL,
+            targetVelocities=_FINGERS_CLOSED, forces=_FINGERS_CLOSED,
+        )
         for j in FINGER_JOINTS:
             self.client.resetJointState(self.body_id, j, 0.0)
-        self.client.setJointMotorControlArray(
-            self.body_id,
-            FINGER_JOINTS,
-            pybullet.POSITION_CONTROL,
-            targetPositions=_FINGERS_CLOSED,
-            forces=[FINGER_FORCE] * len(FINGER_JOINTS),
-        )
+            self.client.changeDynamics(self.body_id, j, jointLowerLimit=0.0, jointUpperLimit=0.0)
+        #: How many times :meth:`set_configuration` has teleported the arm.
+        self.teleports = 0
         # Bound client methods: BulletClient otherwise rebuilds a partial per call.
         self._get_link_states = self.client.getLinkStates
         self._get_joint_states = self.client.getJointStates
@@ -222,6 +223,7 @@ class Panda(ClientOwner):
             raise ValueError(f"q must have shape (7,), got {q.shape}")
         if not np.array_equal(q, self.joint_positions()):
             self._reset_joints(self.body_id, ARM_JOINTS, q.reshape(-1, 1).tolist())
+            self.teleports += 1
 
     def link_states(self, q: np.ndarray, links: Sequence[int], points: np.ndarray) -> LinkStates:
         """Poses of paper links ``links`` at configuration ``q``, and Jacobians at points.
