@@ -148,6 +148,7 @@ class TorqueDetector:
         self._states = world.states  # cached: the state after a step is the next one's state before
         self._inverse_dynamics = world.client.calculateInverseDynamics
         self._contacts = world.client.getContactPoints
+        self._prev: list[tuple] | None = None  # the joint states the previous lists come from
         self._q_prev: list[float] = []
         self._qd_prev: list[float] = []
         self._touch: Touch | None = None
@@ -169,18 +170,22 @@ class TorqueDetector:
         self._peak = [0.0] * _N_ARM
 
     def before_step(self) -> None:
-        if self._touch is None:
-            states = self._states()
-            self._q_prev = [s[0] for s in states]
-            self._qd_prev = [s[1] for s in states]
+        # Usually the state the last step ended in (cached by the world); read anew after a teleport.
+        if self._touch is None and (states := self._states()) is not self._prev:
+            self._remember(states, [s[1] for s in states])
+
+    def _remember(self, states: list[tuple], qd: list[float]) -> None:
+        self._prev, self._q_prev, self._qd_prev = states, [s[0] for s in states], qd
 
     def after_step(self) -> None:
         # Plain Python on 7-vectors: several times faster than numpy at this size.
         if self._touch is not None:
             return
         states = self._states()
-        qdd = [(s[1] - v) / self._dt for s, v in zip(states, self._qd_prev)]
+        qd = [s[1] for s in states]
+        qdd = [(v - v0) / self._dt for v, v0 in zip(qd, self._qd_prev)]
         model = self._inverse_dynamics(self._robot, self._q_prev, self._qd_prev, qdd)
+        self._remember(states, qd)
         tau = [s[3] for s in states[:_N_ARM]]
         if self.noise_std > 0:
             tau = [t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist())]

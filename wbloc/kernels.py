@@ -171,48 +171,39 @@ def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp):
                           + gain * _residual_sq(pr[e], cr[e], inv_total))
 
 
+@numba.njit(inline="always")
+def _sample_axis(x, lower, cell, n):
+    """Trilinear sampling along one axis: (lower index, upper index, fraction, flat).
+
+    ``flat``: x lies beyond the outermost cell centre (or the axis is a
+    singleton), where the field is extended constant and has no gradient.
+    """
+    g_raw = (x - lower) / cell - 0.5
+    g = min(max(g_raw, 0.0), n - 1.0)
+    base = min(int(math.floor(g)), max(n - 2, 0))
+    return base, min(base + 1, n - 1), g - base, g != g_raw or n == 1
+
+
 @_jit
 def _sample(u, lower, cell, pts, val, grad):
     """Trilinear value and gradient; see wbloc.grid.sample_multilinear for the rules."""
-    shape = u.shape
-    i0 = np.empty(3, dtype=np.int64)
-    i1 = np.empty(3, dtype=np.int64)
-    t = np.empty(3)
-    flat = np.empty(3, dtype=np.bool_)
+    nx, ny, nz = u.shape
     for a in range(pts.shape[0]):
-        for k in range(3):
-            n = shape[k]
-            x = pts[a, k]
-            g_raw = (x - lower[k]) / cell - 0.5
-            g = min(max(g_raw, 0.0), n - 1.0)
-            flat[k] = g != g_raw or n == 1
-            base = min(int(math.floor(g)), max(n - 2, 0))
-            i0[k] = base
-            i1[k] = min(base + 1, n - 1)
-            t[k] = g - base
-        v = 0.0
-        g0 = g1 = g2 = 0.0
-        for cx in range(2):
-            ix = i1[0] if cx else i0[0]
-            wx = t[0] if cx else 1.0 - t[0]
-            dx = 1.0 if cx else -1.0
-            for cy in range(2):
-                iy = i1[1] if cy else i0[1]
-                wy = t[1] if cy else 1.0 - t[1]
-                dy = 1.0 if cy else -1.0
-                for cz in range(2):
-                    iz = i1[2] if cz else i0[2]
-                    wz = t[2] if cz else 1.0 - t[2]
-                    dz = 1.0 if cz else -1.0
-                    f = u[ix, iy, iz]
-                    v += f * wx * wy * wz
-                    g0 += f * dx * wy * wz
-                    g1 += f * wx * dy * wz
-                    g2 += f * wx * wy * dz
-        val[a] = v
-        grad[a, 0] = 0.0 if flat[0] else g0 / cell
-        grad[a, 1] = 0.0 if flat[1] else g1 / cell
-        grad[a, 2] = 0.0 if flat[2] else g2 / cell
+        x0, x1, tx, flat_x = _sample_axis(pts[a, 0], lower[0], cell, nx)
+        y0, y1, ty, flat_y = _sample_axis(pts[a, 1], lower[1], cell, ny)
+        z0, z1, tz, flat_z = _sample_axis(pts[a, 2], lower[2], cell, nz)
+        c000, c001, c010, c011 = u[x0, y0, z0], u[x0, y0, z1], u[x0, y1, z0], u[x0, y1, z1]
+        c100, c101, c110, c111 = u[x1, y0, z0], u[x1, y0, z1], u[x1, y1, z0], u[x1, y1, z1]
+        c00, c01 = c000 + tz * (c001 - c000), c010 + tz * (c011 - c010)  # along z
+        c10, c11 = c100 + tz * (c101 - c100), c110 + tz * (c111 - c110)
+        c0, c1 = c00 + ty * (c01 - c00), c10 + ty * (c11 - c10)  # along y
+        val[a] = c0 + tx * (c1 - c0)
+        dy0, dy1 = c01 - c00, c11 - c10
+        dz0 = (c001 - c000) + ty * ((c011 - c010) - (c001 - c000))
+        dz1 = (c101 - c100) + ty * ((c111 - c110) - (c101 - c100))
+        grad[a, 0] = 0.0 if flat_x else (c1 - c0) / cell
+        grad[a, 1] = 0.0 if flat_y else (dy0 + tx * (dy1 - dy0)) / cell
+        grad[a, 2] = 0.0 if flat_z else (dz0 + tx * (dz1 - dz0)) / cell
 
 
 class FieldKernels:
@@ -274,7 +265,8 @@ def agent_command(u, grid_lower, pts, act_index, act_owner, coms, body_index, ja
     n_act, n_bodies = act_index.size, body_index.size
     apts = np.empty((n_act, 3))
     for a in range(n_act):
-        apts[a] = pts[act_index[a]]
+        for k in range(3):
+            apts[a, k] = pts[act_index[a], k]
     val = np.empty(n_act)
     grad = np.empty((n_act, 3))
     _sample(u, grid_lower, cell, apts, val, grad)
