@@ -1,9 +1,13 @@
-"""Small numba kernels against their numpy references in wbloc.control."""
+"""Numba kernels against their numpy references in wbloc.control and wbloc.field."""
 
 import numpy as np
 import pytest
 
 from wbloc import control, kernels
+from wbloc.field import eps_from_sigma, footprint_radius_cells, stamp_coverage
+from wbloc.grid import Grid
+from wbloc.kernels import FieldKernels
+from wbloc.stamp import add_footprints
 
 
 @pytest.mark.parametrize("damping", [0.05, 1e-3, 0.0])
@@ -36,3 +40,42 @@ def test_gram_det_equals_numpy_and_vanishes_for_deficient_rank() -> None:
     J[:, 4:] = 0.0  # moved by 4 joints only: rank 4 in 6-D
     assert abs(kernels._gram_det(J, 6)) <= 1e-12 * np.linalg.det(J[:4] @ J[:4].T)
     assert control.manipulability(J) <= 1e-6
+
+
+STAMP_GRIDS = [Grid((0.0, 0.0), 0.01, (40, 30)), Grid((0.1, -0.2, 0.0), 0.02, (12, 10, 9)),
+               Grid((0.25, -0.25, 0.1), 0.01, (30, 30, 30))]
+
+
+@pytest.mark.parametrize("grid", STAMP_GRIDS, ids=["2d", "3d-small", "3d"])
+@pytest.mark.parametrize("sigma_cells", [0.3, 0.6, 1.0, 1.3])  # footprint radius 1..4 cells
+def test_stamp_equals_reference(grid: Grid, sigma_cells: float) -> None:
+    """The compiled stamp adds what the per-agent reference adds, also for agents at and beyond the borders."""
+    eps = eps_from_sigma(sigma_cells * grid.cell)
+    radius = footprint_radius_cells(grid, eps)
+    rng = np.random.default_rng(int(10 * sigma_cells))
+    lo, hi = np.array(grid.lower), np.array(grid.upper)
+    pts = rng.uniform(lo - 3 * grid.cell, hi + 3 * grid.cell, (300, grid.dim))
+    expected = np.zeros(grid.shape)
+    total_ref = stamp_coverage(grid, expected, pts, eps, 0.02) / grid.cell_volume
+    fk = FieldKernels(grid, eps, radius)
+    cov = np.zeros(fk.shape3)
+    total = add_footprints(cov, fk.lower, fk.cell, fk.points3(pts), eps * eps, radius, 0.02, 1)
+    assert total == pytest.approx(total_ref, rel=1e-12)
+    np.testing.assert_allclose(cov.reshape(grid.shape), expected, rtol=1e-12, atol=1e-15 * expected.max())
+
+
+def test_stamp_does_not_depend_on_chunks_or_threads() -> None:
+    grid = STAMP_GRIDS[2]
+    eps = eps_from_sigma(grid.cell)
+    fk = FieldKernels(grid, eps, footprint_radius_cells(grid, eps))
+    pts = np.random.default_rng(1).normal(np.array(grid.lower) + 0.15, 0.05, (800, 3))  # clustered
+    results = []
+    for threads, chunks in [(1, 1), (2, 2), (2, 3), (1, 5)]:
+        kernels.set_threads(threads)
+        cov = np.full(fk.shape3, 0.5)
+        total = add_footprints(cov, fk.lower, fk.cell, pts, eps * eps, fk.radius, 0.02, chunks)
+        results.append((total, cov))
+    kernels.set_threads(1)
+    for total, cov in results[1:]:
+        assert total == results[0][0]
+        np.testing.assert_array_equal(cov, results[0][1])

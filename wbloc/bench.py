@@ -107,11 +107,12 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
     """Robot time over wall time of one headless localization run of the default scenario.
 
     The ball is out of reach so the run lasts ``robot_seconds``: torque
-    detector, physics at the scenario's rate, control at its tick, 800 agents.
+    detector and the ground-truth contact detector beside it (as in a
+    trial), physics at the scenario's rate, control at its tick, 800 agents.
     The wall time per control tick is split into the explorer's and the rest
     (PyBullet: physics, detection, commands, state reads).
     """
-    from wbloc.contact import make_detector
+    from wbloc.contact import ContactDetector, make_detector
     from wbloc.localization import explore
     from wbloc.world import World
 
@@ -121,6 +122,7 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
         world.reset_arm(rigs.initial_configuration(world.panda, s.target_box(),
                                                    np.random.default_rng(trial_seed(0, 0))))
         ball = world.add_ball(UNREACHABLE, s.ball.radius, s.ball.mass, s.ball.dynamic)
+        ContactDetector(world, ball)  # the trial's ground truth watches every step too
         detector = make_detector(world, s.detector, ball, np.random.default_rng(0))
         explorer.tick(world.joint_state()[0])  # compile
         timed = _TimedExplorer(explorer)
@@ -135,19 +137,35 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
             "control_hz": round(1 / s.run.dt), "physics_hz": s.world.physics_hz}
 
 
+def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
+    """:func:`realtime_factor` with 1 and with ``threads`` numba threads, runs interleaved; medians."""
+    threads = kernels.set_threads(threads)
+    runs: dict[int, list[dict]] = {n: [] for n in sorted({1, threads})}
+    for _ in range(repeats):
+        for n, done in runs.items():
+            kernels.set_threads(n)
+            done.append(realtime_factor(robot_seconds))
+    kernels.set_threads(1)
+    median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
+    return {**median[threads], "threads": threads, "repeats": repeats,
+            "single_thread": {k: median[1][k] for k in ("realtime_factor", "explorer_us_per_tick",
+                                                        "rest_us_per_tick")}}
+
+
 def main(args: argparse.Namespace) -> int:
     if args.realtime:
-        kernels.set_threads(args.threads)
-        r = realtime_factor(args.realtime)
+        r = realtime(args.realtime, args.repeats, args.threads)
         if args.json:
             print(json.dumps(r))
-        else:
-            print(f"localization trial, {r['agents']} agents, control {r['control_hz']} Hz, physics "
-                  f"{r['physics_hz']:g} Hz, {args.threads} thread(s): {r['robot_s']:g} s of robot time in "
-                  f"{r['wall_s']:.2f} s -> {r['realtime_factor']}x real time "
-                  f"({r['false_detections']} false detections)")
-            print(f"per control tick: explorer {r['explorer_us_per_tick']:.0f} us, physics, detection and the "
-                  f"rest {r['rest_us_per_tick']:.0f} us")
+            return 0
+        one, n = r["single_thread"], r["threads"]
+        print(f"localization trial, {r['agents']} agents, control {r['control_hz']} Hz, physics "
+              f"{r['physics_hz']:g} Hz, torque detection, {r['robot_s']:g} s of robot time, median of "
+              f"{r['repeats']} runs ({r['false_detections']} false detections):")
+        print(f"{'':28}{'1 thread':>12}{f'{n} threads':>12}")
+        print(f"  {'real-time factor':<26}{one['realtime_factor']:>11.1f}x{r['realtime_factor']:>11.1f}x")
+        print(f"  {'explorer per tick':<26}{one['explorer_us_per_tick']:>12.0f}{r['explorer_us_per_tick']:>12.0f}  us")
+        print(f"  {'physics, detection, rest':<26}{one['rest_us_per_tick']:>12.0f}{r['rest_us_per_tick']:>12.0f}  us")
         return 0
     r = measure(args.steps, args.repeats, args.threads)
     r["agree"] = agree = r["max_abs_q_dot_difference"] <= AGREEMENT

@@ -151,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=300, help="control steps per repeat")
     bench.add_argument("--threads", type=int, default=2, help="numba threads of the second column (default 2)")
     bench.add_argument("--realtime", type=float, metavar="SECONDS",
-                       help="instead: the real-time factor of a localization run of SECONDS robot time")
+                       help="instead: the real-time factor of a localization run of SECONDS robot time "
+                            "(--repeats runs per thread count)")
     bench.set_defaults(func=cmd_bench)
     return p
 

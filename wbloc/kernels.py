@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from wbloc.grid import Grid
-
+from wbloc.stamp import add_footprints
 
 
 def set_threads(n: int) -> int:
@@ -32,69 +32,6 @@ if "NUMBA_NUM_THREADS" not in os.environ:
     set_threads(1)
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
-
-
-@_jit
-def _axis_factors(x, lower, cell, n, radius, eps2, step, f):
-    """The footprint's factors exp(-eps2 d^2) along one axis into f[:hi-lo]; returns lo, hi, their sum.
-
-    Successive cells differ by cell in d, so f_{i+1} = f_i r_i with
-    r_{i+1} = r_i step, step = exp(-2 eps2 cell^2): two exponentials per axis.
-    """
-    c = int(math.floor((x - lower) / cell))
-    lo = max(0, c - radius)
-    hi = min(n, c + radius + 1)
-    if lo >= hi:
-        return lo, hi, 0.0
-    d = lower + (lo + 0.5) * cell - x
-    value = math.exp(-eps2 * d * d)
-    ratio = math.exp(-eps2 * (2.0 * d * cell + cell * cell))
-    total = 0.0
-    for i in range(hi - lo):
-        f[i] = value
-        total += value
-        value *= ratio
-        ratio *= step
-    return lo, hi, total
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _stamp(cov, lower, cell, pts, eps2, radius, weight, chunks):
-    """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
-
-    The separable factors are computed once per agent; threads then share
-    slabs along x, each adding the agents in their order, so every cell
-    receives the same additions in the same order whatever ``chunks`` is.
-    """
-    nx, ny, nz = cov.shape
-    n, width = pts.shape[0], 2 * radius + 1
-    fx, fy, fz = np.empty((n, width)), np.empty((n, width)), np.empty((n, width))
-    box = np.empty((n, 6), dtype=np.int64)
-    total = 0.0
-    step = math.exp(-2.0 * eps2 * cell * cell)
-    for a in range(n):
-        x0, x1, sx = _axis_factors(pts[a, 0], lower[0], cell, nx, radius, eps2, step, fx[a])
-        y0, y1, sy = _axis_factors(pts[a, 1], lower[1], cell, ny, radius, eps2, step, fy[a])
-        z0, z1, sz = _axis_factors(pts[a, 2], lower[2], cell, nz, radius, eps2, step, fz[a])
-        if x0 >= x1 or y0 >= y1 or z0 >= z1:
-            x1 = x0  # nothing of this footprint is on the grid
-        else:
-            total += weight * sx * sy * sz  # the footprint is separable, and so is its sum
-        box[a, 0], box[a, 1], box[a, 2], box[a, 3], box[a, 4], box[a, 5] = x0, x1, y0, y1, z0, z1
-    for c in numba.prange(chunks):
-        lo_c, hi_c = c * nx // chunks, (c + 1) * nx // chunks
-        for a in range(n):
-            x0, x1 = max(box[a, 0], lo_c), min(box[a, 1], hi_c)
-            y0, y1, z0, nk = box[a, 2], box[a, 3], box[a, 4], box[a, 5] - box[a, 4]
-            fza = fz[a]
-            for i in range(x0, x1):
-                wi = weight * fx[a, i - box[a, 0]]
-                for j in range(y0, y1):
-                    wij = wi * fy[a, j - y0]
-                    row = cov[i, j, z0 : z0 + nk]
-                    for k in range(nk):
-                        row[k] += wij * fza[k]
-    return total
 
 
 @numba.njit(inline="always")
@@ -437,7 +374,7 @@ def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integr
     or tmp (odd), as in _diffuse, and ``s`` is not touched; otherwise ``s``
     receives max(e, 0)^2 for the DCT solver.
     """
-    cov_integral += _stamp(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
+    cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
     integral_sq = _source_sum(p, cov, inv_total) * cell_volume
     if explicit:

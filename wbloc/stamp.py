@@ -1,0 +1,330 @@
+"""The compiled coverage stamp (paper eq. 7), the fast path of :func:`wbloc.field.stamp_coverage`.
+
+``total = add_footprints(cov, lower, cell, pts, eps2, radius, weight, chunks)`` adds
+weight * exp(-eps2 |c - x_a|^2) to every cell centre c of each agent's box
+(+-radius cells around its cell, clipped to the grid) of the C-contiguous 3-D
+array ``cov`` (2-D grids as (nx, ny, 1)) and returns the sum added. The result
+does not depend on ``chunks`` nor on the number of threads, to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import uint64
+
+# How add_footprints is fast and exact:
+#
+# * Factors: 4 exponentials per agent (6 before), about the agent's own cell centre (offset e_d,
+#   |e_d| <= cell/2): phi = exp(-eps2 |e|^2) prod_d F_d[m_d], F_d[m] = T[m] g_d^m, m = -radius..radius,
+#   with T[m] = exp(-eps2 m^2 cell^2) (once per call), g_d = exp(-2 eps2 cell e_d) and 1/g_d for m < 0.
+#   The factors stay below exp(eps2 cell^2 / 4), so nothing overflows unless the footprint is far
+#   narrower than a cell. They are computed in structure-of-arrays loops over the agents that LLVM
+#   vectorises.
+# * Rows: each box row (its contiguous run along z) is added by a helper unrolled for 9, 7, 5, 3 or 1
+#   cells; other lengths are split into such segments (8 = 7 + 1, 13 = 9 + 3 + 1), so no short loop
+#   runs per row whatever the width or the clipping. Indices there are unsigned (numba then emits no
+#   negative-index wraparound) into flat arrays (no views are made).
+# * Threads: one parallel region. Each chunk computes all the factors (the same values in each), cuts
+#   the slabs along x so that they hold about the same number of additions (the agents cluster: equal
+#   slabs split 61/39), and adds its slab, agent after agent. Every cell thus receives the same
+#   additions in the same order, by the same instructions, whatever chunks and the threads: the
+#   result is the same to the bit. A second region to share the factors would cost one more
+#   synchronisation of the threads, more than their ~20 us at 2 threads (far more on a busy machine).
+# * No fastmath (a cell gets a multiply then an add, as before). error_model="numpy" only spares the
+#   vectorised 1/g its ZeroDivisionError test (g > 0).
+_jit_np = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+_U1, _U2, _U3, _U4, _U5, _U6, _U7, _U8 = (uint64(k) for k in range(1, 9))
+
+
+@_jit_np
+def _axis_factors(pts, lower, cell, shape, radius, eps2, weight, box, F, wgt, part):
+    """Every agent's box, factors, weight and sum (structure of arrays, indexed by agent last).
+
+    box[3d], box[3d+1] = lo, hi of the box along axis d, box[3d+2] = c - radius (c: the agent's cell);
+    an agent with no cell on the grid gets box[1] = box[0]. F[d, m, a] = exp(-eps2 [(e + (m - radius)
+    cell)^2 - e^2]) for the whole width, e being the agent's cell centre minus its position along d, so
+    that cell i of the box has the factor F[d, i - box[3d+2], a]. wgt[a] = weight exp(-eps2 |e|^2) and
+    part[a] = what the agent adds to the grid (separable: wgt times the three sums over the box).
+    """
+    nb, width = pts.shape[0], 2 * radius + 1
+    kfac = -2.0 * eps2 * cell
+    E = np.empty((4, nb))  # offsets e_d, then the exponents
+    X = np.empty(nb)
+    for d in range(3):
+        lo_d, n_d = lower[d], shape[d]
+        e = E[d]
+        blo, bhi, bb = box[3 * d], box[3 * d + 1], box[3 * d + 2]
+        for a in range(nb):
+            X[a] = pts[a, d]
+        for a in range(nb):
+            x = X[a]
+            ci = int(math.floor((x - lo_d) / cell))
+            lo = max(0, ci - radius)
+            bb[a] = ci - radius
+            blo[a] = lo
+            bhi[a] = min(n_d, ci + radius + 1)
+            # offset from the box's first cell as the previous kernel had it, then to the agent's cell:
+            # the rounding of the large sum is then shared with it, and the step to e adds ~1 ulp of e
+            e[a] = (lo_d + (lo + 0.5) * cell - x) + (ci - lo) * cell
+    ok = np.empty(nb, dtype=np.bool_)
+    b0, b1, b3, b4, b6, b7 = box[0], box[1], box[3], box[4], box[6], box[7]
+    ex, ey, ez, ev = E[0], E[1], E[2], E[3]
+    for a in range(nb):
+        good = b0[a] < b1[a] and b3[a] < b4[a] and b6[a] < b7[a]
+        ok[a] = good
+        b1[a] = b1[a] if good else b0[a]
+        x, y, z = ex[a], ey[a], ez[a]
+        ev[a] = -eps2 * (x * x + y * y + z * z) if good else 0.0
+        ex[a] = kfac * x if good else 0.0
+        ey[a] = kfac * y if good else 0.0
+        ez[a] = kfac * z if good else 0.0
+    G = np.empty((4, nb))  # the exponentials: g_x, g_y, g_z, exp(-eps2 |e|^2)
+    for d in range(4):
+        for a in range(nb):
+            G[d, a] = math.exp(E[d, a])
+    table = np.empty(radius + 1)
+    for m in range(radius + 1):
+        table[m] = math.exp(-eps2 * (cell * m) * (cell * m))
+    S = np.empty(nb)
+    gv = G[3]
+    for a in range(nb):
+        S[a] = weight * gv[a]
+        wgt[a] = S[a]
+    P = np.empty(nb)
+    Q = np.empty(nb)
+    GI = np.empty(nb)
+    sd = np.empty(nb)
+    for d in range(3):
+        g = G[d]
+        blo, bhi, bb = box[3 * d], box[3 * d + 1], box[3 * d + 2]
+        Fm = F[d, radius]
+        for a in range(nb):
+            GI[a] = 1.0 / g[a]
+            P[a] = 1.0
+            Q[a] = 1.0
+            sd[a] = 1.0
+            Fm[a] = 1.0
+        for m in range(1, radius + 1):
+            t = table[m]
+            Fu = F[d, radius + m]
+            Fd = F[d, radius - m]
+            for a in range(nb):
+                P[a] *= g[a]
+                Q[a] *= GI[a]
+                up = t * P[a]
+                dn = t * Q[a]
+                Fu[a] = up
+                Fd[a] = dn
+                sd[a] += up + dn
+        for a in range(nb):  # a clipped box: the sum over its cells on the grid only
+            lo, hi = blo[a] - bb[a], bhi[a] - bb[a]
+            if lo != 0 or hi != width:
+                s = 0.0
+                for m in range(lo, hi):
+                    s += F[d, m, a]
+                sd[a] = s
+        for a in range(nb):
+            S[a] *= sd[a]
+    for a in range(nb):
+        part[a] = S[a] if ok[a] else 0.0
+
+
+@_jit_np
+def _row1(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+    """Add w G[gx + i gs] G[gy + j gs] G[gz + k gs] to flat[base + i si + j sj + k], k < 1 (0 <= i < ni, j < nj)."""
+    f0 = G[gz]
+    for ii in range(ni):
+        wi = w * G[gx + uint64(ii) * gs]
+        for jj in range(nj):
+            wij = wi * G[gy + uint64(jj) * gs]
+            p = uint64(base + ii * si + jj * sj)
+            flat[p] += wij * f0
+
+
+@_jit_np
+def _row3(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+    """As _row1 for k < 3."""
+    f0, f1, f2 = G[gz], G[gz + gs], G[gz + _U2 * gs]
+    for ii in range(ni):
+        wi = w * G[gx + uint64(ii) * gs]
+        for jj in range(nj):
+            wij = wi * G[gy + uint64(jj) * gs]
+            p = uint64(base + ii * si + jj * sj)
+            flat[p] += wij * f0
+            flat[p + _U1] += wij * f1
+            flat[p + _U2] += wij * f2
+
+
+@_jit_np
+def _row5(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+    """As _row1 for k < 5."""
+    f0, f1, f2, f3, f4 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs], G[gz + _U4 * gs]
+    for ii in range(ni):
+        wi = w * G[gx + uint64(ii) * gs]
+        for jj in range(nj):
+            wij = wi * G[gy + uint64(jj) * gs]
+            p = uint64(base + ii * si + jj * sj)
+            flat[p] += wij * f0
+            flat[p + _U1] += wij * f1
+            flat[p + _U2] += wij * f2
+            flat[p + _U3] += wij * f3
+            flat[p + _U4] += wij * f4
+
+
+@_jit_np
+def _row7(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+    """As _row1 for k < 7."""
+    f0, f1, f2, f3 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs]
+    f4, f5, f6 = G[gz + _U4 * gs], G[gz + _U5 * gs], G[gz + _U6 * gs]
+    for ii in range(ni):
+        wi = w * G[gx + uint64(ii) * gs]
+        for jj in range(nj):
+            wij = wi * G[gy + uint64(jj) * gs]
+            p = uint64(base + ii * si + jj * sj)
+            flat[p] += wij * f0
+            flat[p + _U1] += wij * f1
+            flat[p + _U2] += wij * f2
+            flat[p + _U3] += wij * f3
+            flat[p + _U4] += wij * f4
+            flat[p + _U5] += wij * f5
+            flat[p + _U6] += wij * f6
+
+
+@_jit_np
+def _row9(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+    """As _row1 for k < 9."""
+    f0, f1, f2, f3, f4 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs], G[gz + _U4 * gs]
+    f5, f6, f7, f8 = G[gz + _U5 * gs], G[gz + _U6 * gs], G[gz + _U7 * gs], G[gz + _U8 * gs]
+    for ii in range(ni):
+        wi = w * G[gx + uint64(ii) * gs]
+        for jj in range(nj):
+            wij = wi * G[gy + uint64(jj) * gs]
+            p = uint64(base + ii * si + jj * sj)
+            flat[p] += wij * f0
+            flat[p + _U1] += wij * f1
+            flat[p + _U2] += wij * f2
+            flat[p + _U3] += wij * f3
+            flat[p + _U4] += wij * f4
+            flat[p + _U5] += wij * f5
+            flat[p + _U6] += wij * f6
+            flat[p + _U7] += wij * f7
+            flat[p + _U8] += wij * f8
+
+
+@_jit_np
+def _add_slab(cov, lo_c, hi_c, box, F, wgt):
+    """Every agent's additions to the planes lo_c <= i < hi_c, agent after agent."""
+    nx, ny, nz = cov.shape
+    flat = cov.reshape(-1)
+    G = F.reshape(-1)
+    width, n = F.shape[1], F.shape[2]
+    si, sj, gs = ny * nz, nz, uint64(n)
+    for a in range(n):
+        i0, i1 = max(box[0, a], lo_c), min(box[1, a], hi_c)
+        if i0 >= i1:
+            continue
+        y0, nj = box[3, a], box[4, a] - box[3, a]
+        z0, nk = box[6, a], box[7, a] - box[6, a]
+        gx = uint64((i0 - box[2, a]) * n + a)
+        gy = uint64((width + y0 - box[5, a]) * n + a)
+        gz = (2 * width + z0 - box[8, a]) * n + a
+        base = (i0 * ny + y0) * nz + z0
+        ni, w = i1 - i0, wgt[a]
+        if nk == 5:
+            _row5(flat, base, si, sj, ni, nj, w, G, gx, gy, uint64(gz), gs)
+        elif nk == 9:
+            _row9(flat, base, si, sj, ni, nj, w, G, gx, gy, uint64(gz), gs)
+        else:  # other lengths as segments of 9, 7, 5, 3, 1 cells (each cell still gets one addition)
+            k = 0
+            while k < nk:
+                rem, gk = nk - k, uint64(gz + k * n)
+                if rem >= 9:
+                    _row9(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+                    k += 9
+                elif rem >= 7:
+                    _row7(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+                    k += 7
+                elif rem >= 5:
+                    _row5(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+                    k += 5
+                elif rem >= 3:
+                    _row3(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+                    k += 3
+                else:
+                    _row1(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+                    k += 1
+
+
+@_jit_np
+def _slab_bounds(box, nx, chunks):
+    """Edges of the chunks' slabs along x, cut so that each gets about the same number of additions."""
+    bounds = np.empty(chunks + 1, dtype=np.int64)
+    for c in range(chunks + 1):
+        bounds[c] = c * nx // chunks
+    if chunks == 1:
+        return bounds
+    step = np.zeros(nx + 1)  # work(i) - work(i - 1) per plane
+    for a in range(box.shape[1]):
+        if box[1, a] > box[0, a]:
+            area = float((box[4, a] - box[3, a]) * (box[7, a] - box[6, a]))
+            step[box[0, a]] += area
+            step[box[1, a]] -= area
+    cum = np.empty(nx + 1)  # cum[i]: additions in the planes below i
+    cum[0] = 0.0
+    work = 0.0
+    for i in range(nx):
+        work += step[i]
+        cum[i + 1] = cum[i] + work
+    total = cum[nx]
+    if total <= 0.0:
+        return bounds
+    i = 0
+    for c in range(1, chunks):
+        target = total * c / chunks
+        while i < nx - 1 and cum[i + 1] < target:
+            i += 1
+        # cum[i] < target <= cum[i + 1]: cut below or above plane i, whichever is nearer
+        bounds[c] = i + 1 if cum[i + 1] - target < target - cum[i] else i
+        bounds[c] = max(bounds[c], bounds[c - 1])
+    bounds[chunks] = nx
+    return bounds
+
+
+@_jit_np
+def _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, weight, part):
+    """Chunk c of chunks: all the factors, the slabs' edges, then the additions to slab c; chunk 0
+    reports the agents' sums into part."""
+    nx, ny, nz = cov.shape
+    n, width = pts.shape[0], 2 * radius + 1
+    box = np.empty((9, n), dtype=np.int64)
+    F = np.empty((3, width, n))
+    wgt = np.empty(n)
+    mine = part if c == 0 else np.empty(n)
+    _axis_factors(pts, lower, cell, (nx, ny, nz), radius, eps2, weight, box, F, wgt, mine)
+    bounds = _slab_bounds(box, nx, chunks)
+    _add_slab(cov, bounds[c], bounds[c + 1], box, F, wgt)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def add_footprints(cov, lower, cell, pts, eps2, radius, weight, chunks):
+    """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
+
+    The threads share slabs along x, each adding the agents in their order, so every cell receives
+    the same additions in the same order whatever ``chunks`` and the number of threads are. Each
+    chunk computes all the agents' factors: ``chunks`` should not exceed the threads.
+    """
+    n = pts.shape[0]
+    part = np.empty(n)
+    if chunks == 1:  # no parallel region to enter (~1 us)
+        _chunk(cov, 0, 1, lower, cell, pts, eps2, radius, weight, part)
+    else:
+        for c in numba.prange(chunks):
+            _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, weight, part)
+    total = 0.0
+    for a in range(n):  # in agent order: the same sum for any chunks
+        total += part[a]
+    return total
