@@ -200,3 +200,16 @@ def test_close_disconnects_only_an_owned_client() -> None:
     owned.close()
     with pytest.raises(pybullet.error):
         owned.client.getNumBodies()
+
+
+def test_self_collision_equals_querying_every_pair(panda: Panda) -> None:
+    """The bounding-box prefilter changes nothing: some random postures collide, and agree."""
+    client, body = panda.client, panda.body_id
+    found = []
+    for q in random_configurations(panda, 60, seed=13):
+        panda.set_configuration(q)
+        brute = any(client.getClosestPoints(body, body, 0.0, linkIndexA=a, linkIndexB=b)
+                    for a, b in panda._self_pairs)
+        assert panda.self_collision() == brute
+        found.append(brute)
+    assert any(found) and not all(found)

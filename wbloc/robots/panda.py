@@ -99,6 +99,7 @@ class Panda(ClientOwner):
         self._jacobian = self.client.calculateJacobian
         self._matrix = self.client.getMatrixFromQuaternion
         self._closest = self.client.getClosestPoints
+        self._aabb = self.client.getAABB
 
         n_joints = self.client.getNumJoints(self.body_id)
         infos = [self.client.getJointInfo(self.body_id, j) for j in range(n_joints)]
@@ -108,6 +109,7 @@ class Panda(ClientOwner):
         self._com = self._body_coms()
         self._self_pairs = [(a, b) for a in range(-1, n_joints) for b in range(a + 1, n_joints)
                             if abs(self.body_of(a) - self.body_of(b)) > 1]
+        self._self_links = sorted({i for pair in self._self_pairs for i in pair})
         self._meshes: dict[int, trimesh.Trimesh] = {}
         self._indices: dict[tuple[int, ...], np.ndarray] = {}  # paper links -> PyBullet indices
 
@@ -278,9 +280,13 @@ class Panda(ClientOwner):
 
         Works whether or not PyBullet's self-collision flag is set; parts of one
         body (link 7 with hand and fingers) and neighbouring links are not tested.
+        Only pairs whose bounding boxes (grown by ``margin``) overlap are queried.
         """
+        boxes = {i: self._aabb(self.body_id, i) for i in self._self_links}
         for a, b in self._self_pairs:
-            if self._closest(self.body_id, self.body_id, margin, linkIndexA=a, linkIndexB=b):
+            (lo_a, hi_a), (lo_b, hi_b) = boxes[a], boxes[b]
+            if all(lo_a[k] - margin <= hi_b[k] and lo_b[k] - margin <= hi_a[k] for k in range(3)) and \
+                    self._closest(self.body_id, self.body_id, margin, linkIndexA=a, linkIndexB=b):
                 return True
         return False
 
