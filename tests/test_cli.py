@@ -111,3 +111,18 @@ def test_duplicate_link_in_a_variant_is_refused(small_scenario, capsys) -> None:
 def test_explicit_heat_step_that_would_not_finish_is_refused(small_scenario, capsys) -> None:
     path = small_scenario("cube_kinematic", ("field", "alpha", "1.0"))  # 1200 substeps per tick
     fails_with(capsys, ["check", str(path)], "field.alpha", "substeps", "dct")
+
+
+def test_bench_json_is_one_clean_object() -> None:
+    """``wbloc bench --json`` prints only JSON on stdout (PyBullet's C-level prints silenced), fast == reference."""
+    for args, keys in [
+        (["--steps", "12", "--repeats", "1"],
+         {"wholebody_steps_per_s", "ee_steps_per_s", "reference_wholebody_steps_per_s", "agents", "grid"}),
+        (["--realtime", "0.5", "--repeats", "1"], {"realtime_factor", "explorer_us_per_tick", "rest_us_per_tick"}),
+    ]:
+        done = subprocess.run([sys.executable, "-m", "wbloc", "bench", "--json", *args],
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+        result = json.loads(done.stdout)
+        assert keys <= result.keys()
+    assert result["false_detections"] == 0 and result["agents"] == 800
