@@ -17,7 +17,7 @@ from numba import uint64
 
 # How add_footprints is fast and exact:
 #
-# * Factors: 4 exponentials per agent (6 before), about the agent's own cell centre (offset e_d,
+# * Factors: 4 exponentials per agent, about the agent's own cell centre (offset e_d,
 #   |e_d| <= cell/2): phi = exp(-eps2 |e|^2) prod_d F_d[m_d], F_d[m] = T[m] g_d^m, m = -radius..radius,
 #   with T[m] = exp(-eps2 m^2 cell^2) (once per call), g_d = exp(-2 eps2 cell e_d) and 1/g_d for m < 0.
 #   The factors stay below exp(eps2 cell^2 / 4), so nothing overflows unless the footprint is far
@@ -33,7 +33,7 @@ from numba import uint64
 #   additions in the same order, by the same instructions, whatever chunks and the threads: the
 #   result is the same to the bit. A second region to share the factors would cost one more
 #   synchronisation of the threads, more than their ~20 us at 2 threads (far more on a busy machine).
-# * No fastmath (a cell gets a multiply then an add, as before). error_model="numpy" only spares the
+# * No fastmath (a cell gets a multiply then an add, like the reference). error_model="numpy" spares the
 #   vectorised 1/g its ZeroDivisionError test (g > 0).
 _jit_np = numba.njit(cache=True, nogil=True, error_model="numpy")
 
