@@ -166,7 +166,9 @@ class World(ClientOwner):
         """``getJointStates`` of the 9 movable joints now, read at most once per physics step.
 
         Rows are (position, velocity, reaction wrench, applied motor torque).
-        Read again after any physics step or teleport of the arm.
+        Read again after any physics step or teleport of the arm through
+        :meth:`reset_arm` or ``Panda.set_configuration`` (a teleport by raw
+        PyBullet calls is not seen).
         """
         key = (self._steps, self._teleports, self.panda.teleports)
         if key != self._states_key:
