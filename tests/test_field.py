@@ -29,7 +29,8 @@ def test_heat_conserved_without_source(grid: Grid) -> None:
     shape3 = FieldKernels(grid, 1.0, 1).shape3
     fast, tmp = u0.copy().reshape(shape3), np.zeros(shape3)
     z3 = zero.reshape(shape3)  # p = cov = 0: no source
-    kernels._diffuse(fast, z3, z3, 0.0, alpha * dt / 8 / grid.cell**2, 1.0, 8, tmp)  # even: in fast
+    coef, box = alpha * dt / 8 / grid.cell**2, kernels.support_box(z3)
+    kernels._diffuse(fast, z3, z3, 0.0, coef, 1.0, 8, tmp, box)  # even: in fast
     fast = fast.reshape(grid.shape)
     for u in (explicit, exact, fast):
         assert abs(u.sum() - u0.sum()) < 1e-12 * u0.size
@@ -100,8 +101,14 @@ def test_heat_step_bounded_at_every_scenario_tick(name, scenario) -> None:
 @pytest.mark.parametrize("grid", GRIDS, ids=["2d", "3d"])
 @pytest.mark.parametrize("solver", ["explicit", "dct"])
 @pytest.mark.parametrize("alpha", [3e-4, 3e-3], ids=["one-substep", "substeps"])
-def test_fast_path_equals_reference(grid: Grid, solver: str, alpha: float) -> None:
-    target = targets.gaussian_mixture(grid, [grid.centres().mean(0)], [[0.05] * grid.dim], [1.0])
+@pytest.mark.parametrize("kind", ["gmm", "box"])
+def test_fast_path_equals_reference(grid: Grid, solver: str, alpha: float, kind: str) -> None:
+    """Also with a target that is zero outside a box: the fast path skips the source there."""
+    if kind == "gmm":
+        target = targets.gaussian_mixture(grid, [grid.centres().mean(0)], [[0.05] * grid.dim], [1.0])
+    else:
+        lo, size = np.array(grid.lower), np.array(grid.upper) - np.array(grid.lower)
+        target = targets.uniform_box(grid, lo + 0.2 * size, lo + 0.7 * size)
     kw = dict(alpha=alpha, beta=1.0, sigma=1.5 * grid.cell, dt=0.05, solver=solver)
     fast = F.HeatField(grid, target, backend="numba", **kw)
     ref = F.HeatField(grid, target, backend="numpy", **kw)

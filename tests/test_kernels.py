@@ -79,3 +79,10 @@ def test_stamp_does_not_depend_on_chunks_or_threads() -> None:
     for total, cov in results[1:]:
         assert total == results[0][0]
         np.testing.assert_array_equal(cov, results[0][1])
+
+
+def test_support_box_is_the_smallest_box_holding_every_positive_cell() -> None:
+    p = np.zeros((6, 7, 8))
+    p[1, 2, 3] = p[4, 5, 3] = p[2, 3, 6] = 0.5
+    np.testing.assert_array_equal(kernels.support_box(p), [1, 5, 2, 6, 3, 7])
+    assert kernels.support_box(np.ones((3, 4, 1))).tolist() == [0, 3, 0, 4, 0, 1]

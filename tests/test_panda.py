@@ -12,7 +12,7 @@ from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
 from wbloc.robots.base import LinkStates
-from wbloc.robots.panda import N_LINKS, Panda
+from wbloc.robots.panda import N_LINKS, URDF_PATH, Panda
 from wbloc.sampling import sample_surfaces
 
 FD_STEP = 1e-4  # [rad]
@@ -53,9 +53,21 @@ def test_link_numbering_follows_the_paper(panda: Panda) -> None:
             panda.link_name(bad)
 
 
-def test_fingers_are_closed(panda: Panda) -> None:
-    states = panda.client.getJointStates(panda.body_id, [9, 10])
-    assert [s[0] for s in states] == [0.0, 0.0]
+def test_gripper_is_closed_by_fixed_joints(panda: Panda) -> None:
+    """The arm's 7 joints are the only DoF; the fingers keep their links, shapes and masses, shut."""
+    client, body = panda.client, panda.body_id
+    infos = [client.getJointInfo(body, j) for j in range(client.getNumJoints(body))]
+    assert [i[1].decode() for i in infos if i[2] != pybullet.JOINT_FIXED] == [f"panda_joint{k}" for k in range(1, 8)]
+    original = client.loadURDF(str(URDF_PATH), panda.base_position.tolist(), useFixedBase=True)
+    panda.set_configuration(np.zeros(N_LINKS))  # where the original URDF is loaded
+    try:
+        for j in (9, 10):
+            assert infos[j][12].decode() in ("panda_leftfinger", "panda_rightfinger")
+            assert client.getDynamicsInfo(body, j)[0] == client.getDynamicsInfo(original, j)[0] > 0
+            assert len(client.getCollisionShapeData(body, j)) == 1
+            np.testing.assert_allclose(client.getLinkState(body, j)[4], client.getLinkState(original, j)[4], atol=1e-6)
+    finally:
+        client.removeBody(original)
 
 
 def test_com_matches_pybullet(panda: Panda) -> None:

@@ -57,13 +57,12 @@ def test_reset_arm_teleports_at_rest(world: World) -> None:
 
 
 def test_commanded_velocities_are_tracked(world: World) -> None:
-    """The direct LCP solver meets feasible velocity commands exactly, with the fingers shut."""
+    """The direct LCP solver meets feasible velocity commands exactly."""
     q_dot = np.array([0.3, -0.2, 0.4, 0.3, -0.5, 0.4, 1.0])
     for _ in range(50):
         np.testing.assert_array_equal(world.command(q_dot), q_dot)
         world.tick()
         np.testing.assert_allclose(world.joint_state()[1], q_dot, atol=1e-9)
-        assert max(abs(s[0]) for s in world.states()[7:]) < 1e-4  # finger joints [m]
 
 
 def test_commands_are_clipped_to_the_velocity_limits(world: World) -> None:

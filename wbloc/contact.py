@@ -186,7 +186,7 @@ class TorqueDetector:
         qdd = [(v - v0) / self._dt for v, v0 in zip(qd, self._qd_prev)]
         model = self._inverse_dynamics(self._robot, self._q_prev, self._qd_prev, qdd)
         self._remember(states, qd)
-        tau = [s[3] for s in states[:_N_ARM]]
+        tau = [s[3] for s in states]
         if self.noise_std > 0:
             tau = [t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist())]
         self._residual = residual = [t - m for t, m in zip(tau, model)]

@@ -194,6 +194,7 @@ class HeatField:
             self._u_next = np.zeros(grid.shape)  # the heat step's ping-pong partner of u
             self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source)]
             self._u3 = [self.u.reshape(shape3), self._u_next.reshape(shape3)]
+            self._support = kernels.support_box(self._views3[1])  # the source is 0 outside it
 
     def step(self, points: np.ndarray) -> float:
         """Advance one tick with agents at ``points`` (N, d); returns the ergodicity."""
@@ -222,7 +223,7 @@ class HeatField:
         self.coverage_integral, integral_sq = kernels.field_step(
             cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
             self.coverage_integral, g.cell_volume, self._coef, self._beta_h, self._n_sub, explicit,
-            min(numba.get_num_threads(), g.shape[0]))
+            min(numba.get_num_threads(), g.shape[0]), self._support)
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial
         self._source_scale = scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
         if not explicit:

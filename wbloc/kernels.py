@@ -52,37 +52,52 @@ def _source(p, cov, inv_total, out):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
-def _source_sum(p, cov, inv_total):
+def _source_sum(p, cov, inv_total, box):
     """Sum over cells of max(p - cov * inv_total, 0)^2.
 
+    Only the cells of ``box`` = [i0, i1, j0, j1, k0, k1), which holds every
+    cell where p > 0 (see support_box), are visited: elsewhere the term is 0.
     Threads share the slabs along x and slab sums are added in order, so the
     result does not depend on their number; within a slab the sum may be
     vectorised (reassociated), a round-off difference from the reference.
     """
-    nx = p.shape[0]
-    partial = np.zeros(nx)
-    for i in numba.prange(nx):
-        ps, cs = p[i].ravel(), cov[i].ravel()
+    i0, i1, j0, j1, k0, k1 = box[0], box[1], box[2], box[3], box[4], box[5]
+    partial = np.zeros(p.shape[0])
+    for i in numba.prange(i0, i1):
         acc = 0.0
-        for m in range(ps.size):
-            acc += _residual_sq(ps[m], cs[m], inv_total)
+        for j in range(j0, j1):
+            pr, cr = p[i, j], cov[i, j]
+            for k in range(k0, k1):
+                acc += _residual_sq(pr[k], cr[k], inv_total)
         partial[i] = acc
     total = 0.0
-    for i in range(nx):
+    for i in range(i0, i1):
         total += partial[i]
     return total
 
 
+def support_box(p: np.ndarray) -> np.ndarray:
+    """[i0, i1, j0, j1, k0, k1): the smallest box of cells holding every cell where p > 0 (3-D p)."""
+    box = []
+    for axis in range(3):
+        others = tuple(a for a in range(3) if a != axis)
+        inside = np.flatnonzero(np.any(p > 0, axis=others))
+        box += [inside[0], inside[-1] + 1] if inside.size else [0, 0]
+    return np.array(box, dtype=np.int64)
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp):
+def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp, box):
     """n_sub forward-Euler substeps of u += coef * lap(u) + gain * max(p - cov * inv_total, 0)^2.
 
     Ghost-copy borders. The source is computed in the stencil's loop rather
-    than read from an array: one fewer array through memory. The result is
-    in ``u`` for even n_sub, in ``tmp`` for odd. Threads share the slabs
-    along x; every cell is computed the same way whatever their number.
+    than read from an array, and only inside ``box`` (see _source_sum), where
+    p > 0 can make it nonzero. The result is in ``u`` for even n_sub, in
+    ``tmp`` for odd. Threads share the slabs along x; every cell is computed
+    the same way whatever their number.
     """
     nx, ny, nz = u.shape
+    i0, i1, j0, j1, k0, k1 = box[0], box[1], box[2], box[3], box[4], box[5]
     centre = 1.0 - 6.0 * coef
     for sub in range(n_sub):
         a, b = (u, tmp) if sub % 2 == 0 else (tmp, u)
@@ -92,20 +107,19 @@ def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp):
             for j in range(ny):
                 jm = j - 1 if j > 0 else 0
                 jp = j + 1 if j < ny - 1 else ny - 1
-                c, xm, xp, ym, yp = a[i, j], a[im, j], a[ip, j], a[i, jm], a[i, jp]
-                pr, cr, out = p[i, j], cov[i, j], b[i, j]
+                c, xm, xp, ym, yp, out = a[i, j], a[im, j], a[ip, j], a[i, jm], a[i, jp], b[i, j]
                 if nz == 1:
-                    out[0] = (centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + 2.0 * c[0])
-                              + gain * _residual_sq(pr[0], cr[0], inv_total))
-                    continue
-                out[0] = (centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + c[0] + c[1])
-                          + gain * _residual_sq(pr[0], cr[0], inv_total))
-                for k in range(1, nz - 1):
-                    out[k] = (centre * c[k] + coef * (xm[k] + xp[k] + ym[k] + yp[k] + c[k - 1] + c[k + 1])
-                              + gain * _residual_sq(pr[k], cr[k], inv_total))
-                e = nz - 1
-                out[e] = (centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e])
-                          + gain * _residual_sq(pr[e], cr[e], inv_total))
+                    out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + 2.0 * c[0])
+                else:
+                    out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + c[0] + c[1])
+                    for k in range(1, nz - 1):
+                        out[k] = centre * c[k] + coef * (xm[k] + xp[k] + ym[k] + yp[k] + c[k - 1] + c[k + 1])
+                    e = nz - 1
+                    out[e] = centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e])
+                if i0 <= i < i1 and j0 <= j < j1:
+                    pr, cr = p[i, j], cov[i, j]
+                    for k in range(k0, k1):
+                        out[k] += gain * _residual_sq(pr[k], cr[k], inv_total)
 
 
 @numba.njit(inline="always")
@@ -237,7 +251,13 @@ def agent_command(u, grid_lower, pts, act_index, act_owner, coms, body_index, ja
 @_jit
 def _gram_det(J, rows):
     """det(J J^T) of the first ``rows`` rows of J, by Gaussian elimination with partial pivoting."""
-    G = J[:rows] @ J[:rows].T
+    G = np.empty((rows, rows))
+    for r in range(rows):  # plain loops: a BLAS call costs more than this 6 x 7 product
+        for c in range(r + 1):
+            acc = 0.0
+            for k in range(J.shape[1]):
+                acc += J[r, k] * J[c, k]
+            G[r, c] = G[c, r] = acc
     det = 1.0
     for c in range(rows):
         pivot = c
@@ -366,20 +386,20 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
 
 @_jit
 def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
-               n_sub, explicit, chunks):
+               n_sub, explicit, chunks, box):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
 
     Returns the coverage integral after the tick and the integral of
-    max(e, 0)^2. With ``explicit`` the new temperature is in u (even n_sub)
+    max(e, 0)^2. ``box``: support_box(p). With ``explicit`` the new temperature is in u (even n_sub)
     or tmp (odd), as in _diffuse, and ``s`` is not touched; otherwise ``s``
     receives max(e, 0)^2 for the DCT solver.
     """
     cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
-    integral_sq = _source_sum(p, cov, inv_total) * cell_volume
+    integral_sq = _source_sum(p, cov, inv_total, box) * cell_volume
     if explicit:
         scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-        _diffuse(u, p, cov, inv_total, coef, beta_h * scale, n_sub, tmp)
+        _diffuse(u, p, cov, inv_total, coef, beta_h * scale, n_sub, tmp, box)
     else:
         _source(p, cov, inv_total, s)
     return cov_integral, integral_sq

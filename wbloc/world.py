@@ -18,12 +18,11 @@ import pybullet
 import pybullet_data
 
 from wbloc.bullet import ClientOwner, c_stdout_silenced, connect
-from wbloc.robots.panda import ARM_JOINTS, FINGER_JOINTS, Panda
+from wbloc.robots.panda import ARM_JOINTS, Panda
 from wbloc.scenario import WorldConfig
 
 GRAVITY = 9.81  # [m/s^2]
 PLANE_URDF = Path(pybullet_data.getDataPath()) / "plane.urdf"
-DOF_JOINTS = ARM_JOINTS + FINGER_JOINTS  # the 9 movable joints, in PyBullet's DoF order
 
 
 class StepObserver(Protocol):
@@ -163,7 +162,7 @@ class World(ClientOwner):
         self._kinematic_s += self.control_dt
 
     def states(self) -> list[tuple]:
-        """``getJointStates`` of the 9 movable joints now, read at most once per physics step.
+        """``getJointStates`` of the 7 arm joints (the only DoF) now, read at most once per physics step.
 
         Rows are (position, velocity, reaction wrench, applied motor torque).
         Read again after any physics step or teleport of the arm through
@@ -172,7 +171,7 @@ class World(ClientOwner):
         """
         key = (self._steps, self._teleports, self.panda.teleports)
         if key != self._states_key:
-            self._states = self._get_joint_states(self.robot_id, DOF_JOINTS)
+            self._states = self._get_joint_states(self.robot_id, ARM_JOINTS)
             self._states_key = key
         return self._states
 
@@ -222,13 +221,12 @@ class World(ClientOwner):
 
     # --------------------------------------------------------------------- arm
     def reset_arm(self, q: np.ndarray) -> None:
-        """Teleport the arm to ``q`` (7,) [rad] at rest, fingers closed, motors holding still."""
+        """Teleport the arm to ``q`` (7,) [rad] at rest, motors holding still."""
         q = np.asarray(q, dtype=float)
         if q.shape != (len(ARM_JOINTS),):
             raise ValueError(f"q must have shape (7,), got {q.shape}")
-        positions = [[v] for v in q.tolist()] + [[0.0]] * len(FINGER_JOINTS)
         self.client.resetJointStatesMultiDof(
-            self.robot_id, DOF_JOINTS, positions, targetVelocities=[[0.0]] * len(DOF_JOINTS)
+            self.robot_id, ARM_JOINTS, [[v] for v in q.tolist()], targetVelocities=[[0.0]] * len(ARM_JOINTS)
         )
         self._teleports += 1
         self.command(np.zeros(len(ARM_JOINTS)))
@@ -248,7 +246,7 @@ class World(ClientOwner):
         """
         if len(q_dot) != len(ARM_JOINTS):
             raise ValueError(f"q_dot must have 7 entries, got {len(q_dot)}")
-        q = [s[0] for s in self.states()[: len(ARM_JOINTS)]]
+        q = [s[0] for s in self.states()]
         sent = self.safe_velocity(np.asarray(q_dot, dtype=float).tolist(), q)
         self._motor_array(
             self.robot_id, ARM_JOINTS, pybullet.VELOCITY_CONTROL,
@@ -258,7 +256,7 @@ class World(ClientOwner):
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q [rad], q_dot [rad/s], tau [N m]) of the 7 arm joints; tau is the applied motor torque."""
-        states = self.states()[: len(ARM_JOINTS)]
+        states = self.states()
         return (
             np.array([s[0] for s in states]),
             np.array([s[1] for s in states]),

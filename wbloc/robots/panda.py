@@ -2,9 +2,15 @@
 
 Links are numbered as in the paper: link k = ``panda_linkk`` (k = 1..7), which
 is PyBullet link index k - 1. Link 7's *body* also carries everything rigidly
-attached to it: ``panda_link8``, the hand and the two fingers, which are held
+attached to it: ``panda_link8``, the hand and the two fingers, which are
 closed. Its mesh and centre of mass combine all of them, expressed in the
 ``panda_link7`` URDF frame.
+
+The gripper is closed for good: PyBullet loads the URDF of ``pybullet_data``
+with its two prismatic finger joints turned into fixed joints at 0
+(:func:`closed_gripper_urdf`), so the robot has exactly the 7 arm DoF. The
+fingers keep their links, meshes and masses, and touches on them are still
+reported on ``panda_leftfinger`` / ``panda_rightfinger``.
 
 Every pose is the URDF link frame (``getLinkState(...)[4:6]``), never the
 centre-of-mass frame (``[0:2]``); points on links are given in that frame.
@@ -12,12 +18,16 @@ centre-of-mass frame (``[0:2]``); points on links are given in that frame.
 
 from __future__ import annotations
 
+import atexit
+import functools
+import re
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Sequence
 import xml.etree.ElementTree as ET
 
 import numpy as np
-import pybullet
 import pybullet_data
 import trimesh
 from pybullet_utils.bullet_client import BulletClient
@@ -28,12 +38,30 @@ from wbloc.robots.chain import SerialChain
 
 URDF_PATH = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 LIMIT_MARGIN = 0.05  # [rad] kept clear of each soft (safety_controller) limit
-ARM_JOINTS = tuple(range(7))  # PyBullet joint indices of panda_joint1..7
-FINGER_JOINTS = (9, 10)  # prismatic finger joints, held at 0 (closed)
+ARM_JOINTS = tuple(range(7))  # PyBullet joint indices of panda_joint1..7, the only DoF
 N_LINKS = 7
-_N_DOF = 9  # movable DoF PyBullet expects in calculateJacobian: 7 arm + 2 fingers
-_ZEROS_DOF = [0.0] * _N_DOF
-_FINGERS_CLOSED = [0.0, 0.0]
+_ZEROS_DOF = [0.0] * N_LINKS
+
+
+@functools.cache
+def closed_gripper_urdf() -> Path:
+    """``URDF_PATH`` with the finger joints fixed at 0, written once per process to a temporary file.
+
+    Mesh paths are made absolute so the file loads from anywhere. Compared with
+    prismatic fingers held shut by joint limits, a physics step of the
+    localization run costs 20 instead of 24 us here, and joint states,
+    Jacobians and inverse dynamics carry only the arm.
+    """
+    text = URDF_PATH.read_text()
+    text, fixed = re.subn(r'(<joint name="panda_finger_joint[12]") type="prismatic"', r'\1 type="fixed"', text)
+    if fixed != 2:
+        raise RuntimeError(f"{URDF_PATH} does not have the two prismatic finger joints expected")
+    text = text.replace("package://", f"{URDF_PATH.parent}/")
+    folder = Path(tempfile.mkdtemp(prefix="wbloc-panda-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    path = folder / "panda_closed_gripper.urdf"
+    path.write_text(text)
+    return path
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -79,17 +107,8 @@ class Panda(ClientOwner):
         self.client = connect() if client is None else client
         self.base_position = np.asarray(base_position, dtype=float)
         self.body_id = self.client.loadURDF(
-            str(URDF_PATH), basePosition=self.base_position.tolist(), useFixedBase=True
+            str(closed_gripper_urdf()), basePosition=self.base_position.tolist(), useFixedBase=True
         )
-        # Fingers closed by a [0, 0] joint limit, their motors off: cheaper for the
-        # constraint solver than holding motors, and they stay shut (to 1e-5 m).
-        self.client.setJointMotorControlArray(
-            self.body_id, FINGER_JOINTS, pybullet.VELOCITY_CONTROL,
-            targetVelocities=_FINGERS_CLOSED, forces=_FINGERS_CLOSED,
-        )
-        for j in FINGER_JOINTS:
-            self.client.resetJointState(self.body_id, j, 0.0)
-            self.client.changeDynamics(self.body_id, j, jointLowerLimit=0.0, jointUpperLimit=0.0)
         #: How many times :meth:`set_configuration` has teleported the arm.
         self.teleports = 0
         # Bound client methods: BulletClient otherwise rebuilds a partial per call.
@@ -266,12 +285,12 @@ class Panda(ClientOwner):
             rotation.append(rot)
             origin.append(np.array(s[0]) - rot @ np.array(s[2]))
         rotation, origin = np.array(rotation), np.array(origin)
-        q_dof = np.asarray(q, dtype=float).tolist() + _FINGERS_CLOSED
+        q_dof = np.asarray(q, dtype=float).tolist()
         rows = []
         for index, point in zip(indices, points.tolist()):
             linear, angular = self._jacobian(self.body_id, index, point, q_dof, _ZEROS_DOF, _ZEROS_DOF)
             rows.append(linear + angular)
-        jacobian = np.array(rows).reshape(-1, 6, _N_DOF)[:, :, :N_LINKS]
+        jacobian = np.array(rows).reshape(-1, 6, N_LINKS)
         world = (rotation @ points[:, :, None])[:, :, 0] + origin
         return LinkStates(rotation=rotation, origin=origin, point=world, jacobian=jacobian)
 
