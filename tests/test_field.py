@@ -27,10 +27,10 @@ def test_heat_conserved_without_source(grid: Grid) -> None:
     explicit = F.heat_step_explicit(grid, u0, zero, alpha, 1.0, dt)
     exact = F.DctHeatSolver(grid, alpha, 1.0, dt).step(u0, zero)
     shape3 = FieldKernels(grid, 1.0, 1).shape3
-    fast, tmp = u0.copy().reshape(shape3), np.zeros(shape3)
+    fast, work = u0.copy().reshape(shape3), np.zeros((1, 4) + shape3[1:])
     z3 = zero.reshape(shape3)  # p = cov = 0: no source
     coef, box = alpha * dt / 8 / grid.cell**2, kernels.support_box(z3)
-    kernels._diffuse(fast, z3, z3, 0.0, coef, 1.0, 8, tmp, box)  # even: in fast
+    kernels._diffuse(fast, z3, z3, 0.0, coef, 1.0, 8, box, 0.0, work)
     fast = fast.reshape(grid.shape)
     for u in (explicit, exact, fast):
         assert abs(u.sum() - u0.sum()) < 1e-12 * u0.size

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wbloc import control, kernels
-from wbloc.field import eps_from_sigma, footprint_radius_cells, stamp_coverage
+from wbloc.field import eps_from_sigma, footprint_radius_cells, laplacian_neumann, stamp_coverage
 from wbloc.grid import Grid
 from wbloc.kernels import FieldKernels
 from wbloc.stamp import add_footprints
@@ -86,3 +86,32 @@ def test_support_box_is_the_smallest_box_holding_every_positive_cell() -> None:
     p[1, 2, 3] = p[4, 5, 3] = p[2, 3, 6] = 0.5
     np.testing.assert_array_equal(kernels.support_box(p), [1, 5, 2, 6, 3, 7])
     assert kernels.support_box(np.ones((3, 4, 1))).tolist() == [0, 3, 0, 4, 0, 1]
+
+
+@pytest.mark.parametrize("uniform", [False, True], ids=["any-target", "uniform-target"])
+def test_in_place_heat_step_equals_stencil_for_any_chunks_or_threads(uniform: bool) -> None:
+    """Two substeps of the in-place heat step: the Neumann stencil plus the source, the same to
+    the bit for any number of chunks and threads."""
+    rng = np.random.default_rng(3)
+    shape = (13, 11, 9)
+    u0, cov = rng.uniform(0, 1, shape), rng.uniform(0, 2, shape)
+    p = np.zeros(shape)
+    p[2:9, 3:11, 1:7] = 1.5 if uniform else rng.uniform(0.5, 2, (7, 8, 6))
+    box = kernels.support_box(p)
+    p_uniform = kernels.uniform_value(p, box)
+    assert (p_uniform == 1.5) if uniform else (p_uniform == 0.0)
+    coef, gain, inv_total = 0.12, 0.3, 0.8
+    expected = u0.copy()
+    for _ in range(2):
+        expected = (expected + coef * laplacian_neumann(expected, 1.0)
+                    + gain * np.maximum(p - cov * inv_total, 0.0) ** 2)
+    results = []
+    for threads, chunks in [(1, 1), (2, 2), (2, 3), (1, 13)]:
+        kernels.set_threads(threads)
+        u = u0.copy()
+        kernels._diffuse(u, p, cov, inv_total, coef, gain, 2, box, p_uniform, np.zeros((chunks, 4) + shape[1:]))
+        results.append(u)
+    kernels.set_threads(1)
+    np.testing.assert_allclose(results[0], expected, rtol=1e-13)
+    for u in results[1:]:
+        np.testing.assert_array_equal(u, results[0])

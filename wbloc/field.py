@@ -191,10 +191,10 @@ class HeatField:
         if backend == "numba":
             self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
             shape3 = self.kernels.shape3
-            self._u_next = np.zeros(grid.shape)  # the heat step's ping-pong partner of u
-            self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source)]
-            self._u3 = [self.u.reshape(shape3), self._u_next.reshape(shape3)]
+            self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source, self.u)]
             self._support = kernels.support_box(self._views3[1])  # the source is 0 outside it
+            self._p_uniform = kernels.uniform_value(self._views3[1], self._support)
+            self._work: dict[int, np.ndarray] = {}  # the in-place heat step's slabs, per number of chunks
 
     def step(self, points: np.ndarray) -> float:
         """Advance one tick with agents at ``points`` (N, d); returns the ergodicity."""
@@ -218,26 +218,27 @@ class HeatField:
     def step_padded(self, points3: np.ndarray) -> float:
         """The fast path's :meth:`step`, given points as (N, 3) (see FieldKernels.points3)."""
         k, g = self.kernels, self.grid
-        cov3, p3, s3 = self._views3
+        cov3, p3, s3, u3 = self._views3
         explicit = self._dct is None
+        chunks = min(numba.get_num_threads(), g.shape[0])
+        work = self._work.get(chunks)
+        if work is None:
+            work = self._work[chunks] = np.zeros((chunks, 4) + k.shape3[1:])
         self.coverage_integral, integral_sq = kernels.field_step(
-            cov3, p3, s3, self._u3[0], self._u3[1], k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
+            cov3, p3, s3, u3, k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
             self.coverage_integral, g.cell_volume, self._coef, self._beta_h, self._n_sub, explicit,
-            min(numba.get_num_threads(), g.shape[0]), self._support)
+            chunks, self._support, self._p_uniform, work)
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial
         self._source_scale = scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
         if not explicit:
             self.u[...] = self._dct.step(self.u, self._source * scale)
-        elif self._n_sub % 2:
-            self.u, self._u_next = self._u_next, self.u
-            self._u3.reverse()
         return self.ergodicity
 
     @property
     def source(self) -> np.ndarray:
         """The normalised heat source s of the last tick (eq. 3)."""
         if self.backend == "numba" and self._dct is None:  # the fused explicit step does not store it
-            cov3, p3, s3 = self._views3
+            cov3, p3, s3, _ = self._views3
             total = self.coverage_integral
             kernels._source(p3, cov3, 1.0 / total if total > 0 else 0.0, s3)
         return self._source * self._source_scale

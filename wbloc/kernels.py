@@ -52,23 +52,30 @@ def _source(p, cov, inv_total, out):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
-def _source_sum(p, cov, inv_total, box):
+def _source_sum(p, cov, inv_total, box, p_uniform):
     """Sum over cells of max(p - cov * inv_total, 0)^2.
 
     Only the cells of ``box`` = [i0, i1, j0, j1, k0, k1), which holds every
     cell where p > 0 (see support_box), are visited: elsewhere the term is 0.
-    Threads share the slabs along x and slab sums are added in order, so the
-    result does not depend on their number; within a slab the sum may be
-    vectorised (reassociated), a round-off difference from the reference.
+    ``p_uniform`` > 0: p has this one value on the whole box (a uniform
+    target) and the array is not read. Threads share the slabs along x and
+    slab sums are added in order, so the result does not depend on their
+    number; within a slab the sum may be vectorised (reassociated), a
+    round-off difference from the reference.
     """
     i0, i1, j0, j1, k0, k1 = box[0], box[1], box[2], box[3], box[4], box[5]
     partial = np.zeros(p.shape[0])
     for i in numba.prange(i0, i1):
         acc = 0.0
         for j in range(j0, j1):
-            pr, cr = p[i, j], cov[i, j]
-            for k in range(k0, k1):
-                acc += _residual_sq(pr[k], cr[k], inv_total)
+            cr = cov[i, j, k0:k1]  # loops over a sliced row from 0 vectorise; over k0..k1 they did not
+            if p_uniform > 0.0:
+                for k in range(cr.size):
+                    acc += _residual_sq(p_uniform, cr[k], inv_total)
+            else:
+                pr = p[i, j, k0:k1]
+                for k in range(cr.size):
+                    acc += _residual_sq(pr[k], cr[k], inv_total)
         partial[i] = acc
     total = 0.0
     for i in range(i0, i1):
@@ -86,40 +93,90 @@ def support_box(p: np.ndarray) -> np.ndarray:
     return np.array(box, dtype=np.int64)
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, tmp, box):
-    """n_sub forward-Euler substeps of u += coef * lap(u) + gain * max(p - cov * inv_total, 0)^2.
+def uniform_value(p: np.ndarray, box: np.ndarray) -> float:
+    """The value of p if it is one positive constant on ``box`` (a uniform target), else 0."""
+    inside = p[box[0]:box[1], box[2]:box[3], box[4]:box[5]]
+    first = inside.flat[0] if inside.size else 0.0
+    return float(first) if first > 0 and np.all(inside == first) else 0.0
 
-    Ghost-copy borders. The source is computed in the stencil's loop rather
-    than read from an array, and only inside ``box`` (see _source_sum), where
-    p > 0 can make it nonzero. The result is in ``u`` for even n_sub, in
-    ``tmp`` for odd. Threads share the slabs along x; every cell is computed
-    the same way whatever their number.
+
+@numba.njit(cache=True, nogil=True)
+def _stencil_slab(xm, c, xp, out, coef):
+    """out = c + coef * lap(c) on one x-slab (ny, nz), given the slabs before and after it.
+
+    A call, not inlined: inlined into _diffuse's parallel loop, numba 0.68
+    miscompiled the last cell of each row.
     """
-    nx, ny, nz = u.shape
-    i0, i1, j0, j1, k0, k1 = box[0], box[1], box[2], box[3], box[4], box[5]
+    ny, nz = c.shape
     centre = 1.0 - 6.0 * coef
-    for sub in range(n_sub):
-        a, b = (u, tmp) if sub % 2 == 0 else (tmp, u)
-        for i in numba.prange(nx):
-            im = i - 1 if i > 0 else 0
-            ip = i + 1 if i < nx - 1 else nx - 1
-            for j in range(ny):
-                jm = j - 1 if j > 0 else 0
-                jp = j + 1 if j < ny - 1 else ny - 1
-                c, xm, xp, ym, yp, out = a[i, j], a[im, j], a[ip, j], a[i, jm], a[i, jp], b[i, j]
-                if nz == 1:
-                    out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + 2.0 * c[0])
-                else:
-                    out[0] = centre * c[0] + coef * (xm[0] + xp[0] + ym[0] + yp[0] + c[0] + c[1])
-                    for k in range(1, nz - 1):
-                        out[k] = centre * c[k] + coef * (xm[k] + xp[k] + ym[k] + yp[k] + c[k - 1] + c[k + 1])
-                    e = nz - 1
-                    out[e] = centre * c[e] + coef * (xm[e] + xp[e] + ym[e] + yp[e] + c[e - 1] + c[e])
-                if i0 <= i < i1 and j0 <= j < j1:
-                    pr, cr = p[i, j], cov[i, j]
-                    for k in range(k0, k1):
-                        out[k] += gain * _residual_sq(pr[k], cr[k], inv_total)
+    for j in range(ny):
+        jm = j - 1 if j > 0 else 0
+        jp = j + 1 if j < ny - 1 else ny - 1
+        cj, xmj, xpj, ymj, ypj, o = c[j], xm[j], xp[j], c[jm], c[jp], out[j]
+        if nz == 1:
+            o[0] = centre * cj[0] + coef * (xmj[0] + xpj[0] + ymj[0] + ypj[0] + 2.0 * cj[0])
+            continue
+        o[0] = centre * cj[0] + coef * (xmj[0] + xpj[0] + ymj[0] + ypj[0] + cj[0] + cj[1])
+        for k in range(1, nz - 1):
+            o[k] = centre * cj[k] + coef * (xmj[k] + xpj[k] + ymj[k] + ypj[k] + cj[k - 1] + cj[k + 1])
+        last = nz - 1
+        o[last] = centre * cj[last] + coef * (xmj[last] + xpj[last] + ymj[last] + ypj[last] + cj[last - 1]
+                                              + cj[last])
+
+
+@numba.njit(inline="always")
+def _copy_slab(src, dst):
+    """dst[...] = src for one (ny, nz) slab (element loops: parallel=True mistranslates slice copies here)."""
+    for j in range(src.shape[0]):
+        for k in range(src.shape[1]):
+            dst[j, k] = src[j, k]
+
+
+@numba.njit(inline="always")
+def _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, out):
+    """out += gain * max(p - cov * inv_total, 0)^2 on x-slab i, inside ``box`` only (see _source_sum)."""
+    if not box[0] <= i < box[1]:
+        return
+    k0, k1 = box[4], box[5]
+    for j in range(box[2], box[3]):
+        cr, o = cov[i, j, k0:k1], out[j, k0:k1]
+        if p_uniform > 0.0:
+            for k in range(cr.size):
+                o[k] += gain * _residual_sq(p_uniform, cr[k], inv_total)
+        else:
+            pr = p[i, j, k0:k1]
+            for k in range(cr.size):
+                o[k] += gain * _residual_sq(pr[k], cr[k], inv_total)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work):
+    """n_sub forward-Euler substeps of u += coef * lap(u) + gain * max(p - cov * inv_total, 0)^2, in place.
+
+    Ghost-copy borders. The source is computed in the stencil's pass rather
+    than read from an array, and only inside ``box`` (see _source_sum). No
+    second grid: each chunk of x-slabs is updated in order by one thread,
+    which copies each slab's old values aside before overwriting it;
+    ``work`` (chunks, 4, ny, nz) holds per chunk the old slabs at its two
+    edges (saved before any chunk writes) and the last two old slabs. Every
+    cell is computed the same way whatever the number of chunks.
+    """
+    nx = u.shape[0]
+    chunks = work.shape[0]
+    for _ in range(n_sub):
+        for ch in range(chunks):
+            lo, hi = ch * nx // chunks, (ch + 1) * nx // chunks
+            _copy_slab(u[max(lo - 1, 0)], work[ch, 0])
+            _copy_slab(u[min(hi, nx - 1)], work[ch, 1])
+        for ch in numba.prange(chunks):
+            lo, hi = ch * nx // chunks, (ch + 1) * nx // chunks
+            for i in range(lo, hi):
+                old = work[ch, 2 + i % 2]
+                _copy_slab(u[i], old)
+                xm = work[ch, 0] if i == lo else work[ch, 2 + (i - 1) % 2]
+                xp = work[ch, 1] if i == hi - 1 else u[i + 1]
+                _stencil_slab(xm, old, xp, u[i], coef)
+                _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, u[i])
 
 
 @numba.njit(inline="always")
@@ -385,21 +442,22 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
 
 
 @_jit
-def field_step(cov, p, s, u, tmp, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
-               n_sub, explicit, chunks, box):
+def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
+               n_sub, explicit, chunks, box, p_uniform, work):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
 
     Returns the coverage integral after the tick and the integral of
-    max(e, 0)^2. ``box``: support_box(p). With ``explicit`` the new temperature is in u (even n_sub)
-    or tmp (odd), as in _diffuse, and ``s`` is not touched; otherwise ``s``
-    receives max(e, 0)^2 for the DCT solver.
+    max(e, 0)^2. With ``explicit`` u is advanced in place (see _diffuse,
+    whose ``work`` sets its chunks) and ``s`` is not touched; otherwise ``s``
+    receives max(e, 0)^2 for the DCT solver. ``box``, ``p_uniform``: see
+    _source_sum.
     """
     cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
-    integral_sq = _source_sum(p, cov, inv_total, box) * cell_volume
+    integral_sq = _source_sum(p, cov, inv_total, box, p_uniform) * cell_volume
     if explicit:
         scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-        _diffuse(u, p, cov, inv_total, coef, beta_h * scale, n_sub, tmp, box)
+        _diffuse(u, p, cov, inv_total, coef, beta_h * scale, n_sub, box, p_uniform, work)
     else:
         _source(p, cov, inv_total, s)
     return cov_integral, integral_sq
