@@ -10,6 +10,10 @@ from wbloc.scenario import SCENARIO_DIR, load
 from wbloc.trial import make_explorer, trial_seed
 
 
+#: Twists (field gradients) this small are round-off: an agent where the field is flat.
+ROUND_OFF = 1e-13
+
+
 @pytest.mark.parametrize("scenario_name,variant", [
     ("planar_x", "active"), ("planar_x", "passive"), ("planar_gmm", "single"),
     ("cube_kinematic", "links5-7"), ("cube_kinematic", "ee"), ("cube_kinematic", "links5-7-passive"),
@@ -29,9 +33,10 @@ def test_fast_tick_equals_reference_tick(scenario_name, variant, weighting) -> N
     for _ in range(8):
         fast, ref = (explorer.tick(q) for _, explorer in pairs)
         np.testing.assert_allclose(fast.positions, ref.positions, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(fast.twists, ref.twists, rtol=1e-8, atol=1e-10 * np.abs(ref.twists).max())
-        # the damped solve amplifies round-off by its condition number
-        np.testing.assert_allclose(fast.q_dot, ref.q_dot, rtol=0, atol=1e-6 * np.abs(ref.q_dot).max())
+        np.testing.assert_allclose(fast.twists, ref.twists, rtol=1e-8, atol=ROUND_OFF)
+        if np.abs(ref.twists).max() > 1e3 * ROUND_OFF:  # else eq. 14 scales round-off up to full speed
+            # the damped solve amplifies round-off by its condition number
+            np.testing.assert_allclose(fast.q_dot, ref.q_dot, rtol=0, atol=1e-6 * np.abs(ref.q_dot).max())
         assert fast.ergodicity == pytest.approx(ref.ergodicity, rel=1e-10)
         q = q + ref.q_dot * base.run.dt
         moved = max(moved, np.abs(ref.q_dot).max())

@@ -26,7 +26,7 @@ def test_heat_conserved_without_source(grid: Grid) -> None:
     dt, alpha = 0.5, 2e-4
     explicit = F.heat_step_explicit(grid, u0, zero, alpha, 1.0, dt)
     exact = F.DctHeatSolver(grid, alpha, 1.0, dt).step(u0, zero)
-    shape3 = FieldKernels(grid, 1.0, 1).shape3
+    shape3 = FieldKernels(grid, 1.0, 1, 1.0).shape3
     fast, work = u0.copy().reshape(shape3), np.zeros((1, 4) + shape3[1:])
     z3 = zero.reshape(shape3)  # p = cov = 0: no source
     coef, box = alpha * dt / 8 / grid.cell**2, kernels.support_box(z3)
@@ -140,6 +140,19 @@ def test_ergodicity_starts_at_one_and_falls() -> None:
     first = f.step(np.array([[0.2, 0.15]]))
     later = [f.step(np.array([[0.05 + 0.01 * k, 0.15]])) for k in range(20)]
     assert first < 1.0 and later[-1] < first
+
+
+@pytest.mark.parametrize("grid", GRIDS, ids=["2d", "3d"])
+def test_footprint_covers_the_cells_within_the_cutoff(grid: Grid) -> None:
+    """An agent covers exactly the cells whose centres lie within FOOTPRINT_CUTOFF sigma along every axis."""
+    sigma = 1.3 * grid.cell
+    rng = np.random.default_rng(8)
+    centres = grid.centres().reshape(grid.shape + (grid.dim,))
+    for x in rng.uniform(np.array(grid.lower) + 0.03, np.array(grid.upper) - 0.03, (5, grid.dim)):
+        cov = np.zeros(grid.shape)
+        F.stamp_coverage(grid, cov, x[None], F.eps_from_sigma(sigma), 1.0)
+        within = np.all(np.abs(centres - x) <= F.FOOTPRINT_CUTOFF * sigma, axis=-1)
+        np.testing.assert_array_equal(cov > 0, within)
 
 
 def test_footprint_integral_is_gaussian_volume() -> None:

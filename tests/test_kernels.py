@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from wbloc import control, kernels
-from wbloc.field import eps_from_sigma, footprint_radius_cells, laplacian_neumann, stamp_coverage
+from wbloc.field import (eps_from_sigma, footprint_radius_cells, footprint_reach_cells, laplacian_neumann,
+                         stamp_coverage)
 from wbloc.grid import Grid
 from wbloc.kernels import FieldKernels
 from wbloc.stamp import add_footprints
@@ -57,9 +58,9 @@ def test_stamp_equals_reference(grid: Grid, sigma_cells: float) -> None:
     pts = rng.uniform(lo - 3 * grid.cell, hi + 3 * grid.cell, (300, grid.dim))
     expected = np.zeros(grid.shape)
     total_ref = stamp_coverage(grid, expected, pts, eps, 0.02) / grid.cell_volume
-    fk = FieldKernels(grid, eps, radius)
+    fk = FieldKernels(grid, eps, radius, footprint_reach_cells(grid, eps))
     cov = np.zeros(fk.shape3)
-    total = add_footprints(cov, fk.lower, fk.cell, fk.points3(pts), eps * eps, radius, 0.02, 1)
+    total = add_footprints(cov, fk.lower, fk.cell, fk.points3(pts), eps * eps, radius, fk.reach, 0.02, 1)
     assert total == pytest.approx(total_ref, rel=1e-12)
     np.testing.assert_allclose(cov.reshape(grid.shape), expected, rtol=1e-12, atol=1e-15 * expected.max())
 
@@ -67,13 +68,13 @@ def test_stamp_equals_reference(grid: Grid, sigma_cells: float) -> None:
 def test_stamp_does_not_depend_on_chunks_or_threads() -> None:
     grid = STAMP_GRIDS[2]
     eps = eps_from_sigma(grid.cell)
-    fk = FieldKernels(grid, eps, footprint_radius_cells(grid, eps))
+    fk = FieldKernels(grid, eps, footprint_radius_cells(grid, eps), footprint_reach_cells(grid, eps))
     pts = np.random.default_rng(1).normal(np.array(grid.lower) + 0.15, 0.05, (800, 3))  # clustered
     results = []
     for threads, chunks in [(1, 1), (2, 2), (2, 3), (1, 5)]:
         kernels.set_threads(threads)
         cov = np.full(fk.shape3, 0.5)
-        total = add_footprints(cov, fk.lower, fk.cell, pts, eps * eps, fk.radius, 0.02, chunks)
+        total = add_footprints(cov, fk.lower, fk.cell, pts, eps * eps, fk.radius, fk.reach, 0.02, chunks)
         results.append((total, cov))
     kernels.set_threads(1)
     for total, cov in results[1:]:

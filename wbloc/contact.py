@@ -14,6 +14,7 @@ Two detectors with one interface: each watches every physics step of its
 
 from __future__ import annotations
 
+from operator import gt, sub
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -149,8 +150,8 @@ class TorqueDetector:
         self._inverse_dynamics = world.client.calculateInverseDynamics
         self._contacts = world.client.getContactPoints
         self._prev: list[tuple] | None = None  # the joint states the previous lists come from
-        self._q_prev: list[float] = []
-        self._qd_prev: list[float] = []
+        self._q_prev: tuple[float, ...] = ()
+        self._qd_prev: tuple[float, ...] = ()
         self._touch: Touch | None = None
         world.add_observer(self)
 
@@ -172,26 +173,28 @@ class TorqueDetector:
     def before_step(self) -> None:
         # Usually the state the last step ended in (cached by the world); read anew after a teleport.
         if self._touch is None and (states := self._states()) is not self._prev:
-            self._remember(states, [s[1] for s in states])
+            self._remember(states)
 
-    def _remember(self, states: list[tuple], qd: list[float]) -> None:
-        self._prev, self._q_prev, self._qd_prev = states, [s[0] for s in states], qd
+    def _remember(self, states: list[tuple]) -> tuple:
+        """Keep ``states`` as the state before the next step; returns its columns (q, q_dot, wrench, tau)."""
+        columns = tuple(zip(*states))
+        self._prev, self._q_prev, self._qd_prev = states, columns[0], columns[1]
+        return columns
 
     def after_step(self) -> None:
         # Plain Python on 7-vectors: several times faster than numpy at this size.
         if self._touch is not None:
             return
-        states = self._states()
-        qd = [s[1] for s in states]
-        qdd = [(v - v0) / self._dt for v, v0 in zip(qd, self._qd_prev)]
-        model = self._inverse_dynamics(self._robot, self._q_prev, self._qd_prev, qdd)
-        self._remember(states, qd)
-        tau = [s[3] for s in states]
+        q_prev, qd_prev, dt = self._q_prev, self._qd_prev, self._dt
+        _, qd, _, tau = self._remember(self._states())
+        qdd = [(v - v0) / dt for v, v0 in zip(qd, qd_prev)]
+        model = self._inverse_dynamics(self._robot, q_prev, qd_prev, qdd)
         if self.noise_std > 0:
             tau = [t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist())]
-        self._residual = residual = [t - m for t, m in zip(tau, model)]
-        self._peak = [max(p, abs(r)) for p, r in zip(self._peak, residual)]
-        if any(abs(r) > h for r, h in zip(residual, self._thresholds)):
+        self._residual = residual = list(map(sub, tau, model))
+        magnitude = list(map(abs, residual))
+        self._peak = list(map(max, self._peak, magnitude))
+        if any(map(gt, magnitude, self._thresholds)):
             self._touch = self._attribute()
 
     def _attribute(self) -> Touch:

@@ -22,8 +22,9 @@ from wbloc.grid import Grid, sample_multilinear
 Backend = Literal["numba", "numpy"]
 Solver = Literal["explicit", "dct"]
 
-#: The RBF footprint is truncated to a box of +- this many standard deviations
-#: per axis (it holds 99.2 % of the footprint's mass in 3-D, 99.5 % in 2-D).
+#: The RBF footprint is truncated to the cells whose centres lie within +- this
+#: many standard deviations of the agent along each axis (a box holding 99.2 %
+#: of a continuous footprint's mass in 3-D, 99.5 % in 2-D).
 FOOTPRINT_CUTOFF = 3.0
 
 
@@ -37,9 +38,24 @@ def eps_from_sigma(sigma: float) -> float:
     return 1.0 / (math.sqrt(2.0) * sigma)
 
 
+def footprint_reach_cells(grid: Grid, eps: float) -> float:
+    """FOOTPRINT_CUTOFF standard deviations of the footprint, in cells."""
+    return FOOTPRINT_CUTOFF / (math.sqrt(2.0) * eps) / grid.cell
+
+
 def footprint_radius_cells(grid: Grid, eps: float) -> int:
-    """Half-width in cells of the truncated footprint's box, around the agent's cell."""
-    return max(1, math.ceil(FOOTPRINT_CUTOFF / (math.sqrt(2.0) * eps) / grid.cell))
+    """Bound on how many cells a footprint's box reaches beyond the agent's own cell."""
+    return max(1, math.ceil(footprint_reach_cells(grid, eps)))
+
+
+def footprint_span(t: float, reach: float, n: int) -> tuple[int, int]:
+    """[lo, hi): the cells of an axis of ``n`` whose centres lie within ``reach`` of ``t``.
+
+    Positions in cells, cell i's centre at i: t = (x - lower) / cell - 0.5.
+    (0, 0) if there are none on the grid.
+    """
+    lo, hi = max(0, math.ceil(t - reach)), min(n, math.floor(t + reach) + 1)
+    return (lo, hi) if lo < hi else (0, 0)
 
 
 def stamp_coverage(grid: Grid, coverage: np.ndarray, points: np.ndarray, eps: float, dt: float) -> float:
@@ -48,16 +64,13 @@ def stamp_coverage(grid: Grid, coverage: np.ndarray, points: np.ndarray, eps: fl
     Plain per-agent loop over each footprint's truncated box. Returns the
     integral of what was added.
     """
-    radius = footprint_radius_cells(grid, eps)
+    reach = footprint_reach_cells(grid, eps)
     axes = grid.axes()
     lower = np.array(grid.lower)
     added = 0.0
     for x in np.atleast_2d(points):
-        centre = np.floor((x - lower) / grid.cell).astype(int)
-        box = []
-        for k in range(grid.dim):
-            lo, hi = max(0, centre[k] - radius), min(grid.shape[k], centre[k] + radius + 1)
-            box.append(slice(lo, hi) if lo < hi else slice(0, 0))
+        t = (x - lower) / grid.cell - 0.5
+        box = [slice(*footprint_span(float(t[k]), reach, grid.shape[k])) for k in range(grid.dim)]
         local = np.meshgrid(*[axes[k][box[k]] - x[k] for k in range(grid.dim)], indexing="ij")
         phi = rbf_footprint(sum(a**2 for a in local), eps) * dt
         coverage[tuple(box)] += phi
@@ -189,7 +202,8 @@ class HeatField:
         h = dt / self._n_sub
         self._coef, self._beta_h = alpha * h / grid.cell**2, beta * h  # per explicit substep
         if backend == "numba":
-            self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps))
+            self.kernels = kernels.FieldKernels(grid, self.eps, footprint_radius_cells(grid, self.eps),
+                                                footprint_reach_cells(grid, self.eps))
             shape3 = self.kernels.shape3
             self._views3 = [a.reshape(shape3) for a in (self.coverage, self.target, self._source, self.u)]
             self._support = kernels.support_box(self._views3[1])  # the source is 0 outside it
@@ -225,7 +239,7 @@ class HeatField:
         if work is None:
             work = self._work[chunks] = np.zeros((chunks, 4) + k.shape3[1:])
         self.coverage_integral, integral_sq = kernels.field_step(
-            cov3, p3, s3, u3, k.lower, k.cell, points3, k.eps2, k.radius, self.dt,
+            cov3, p3, s3, u3, k.lower, k.cell, points3, k.eps2, k.radius, k.reach, self.dt,
             self.coverage_integral, g.cell_volume, self._coef, self._beta_h, self._n_sub, explicit,
             chunks, self._support, self._p_uniform, work)
         self.ergodicity = math.sqrt(integral_sq) / self._target_integral / self.metric_initial

@@ -217,13 +217,14 @@ def _sample(u, lower, cell, pts, val, grad):
 class FieldKernels:
     """The fast path's constants for one grid: the 3-D shape, padded points."""
 
-    def __init__(self, grid: Grid, eps: float, radius: int):
+    def __init__(self, grid: Grid, eps: float, radius: int, reach: float):
         self.dim = grid.dim
         self.shape3 = tuple(grid.shape) + (1,) * (3 - grid.dim)
         self.lower = np.array(tuple(grid.lower) + (0.0,) * (3 - grid.dim))
         self.cell = grid.cell
         self.eps2 = eps * eps
-        self.radius = radius
+        self.radius = radius  # bound on a footprint box's half-width [cells]
+        self.reach = reach  # footprint cut-off [cells] (see wbloc.field.footprint_span)
         self._pad = 0.5 * grid.cell  # z of 2-D points: the centre of the single layer
 
     def points3(self, points: np.ndarray) -> np.ndarray:
@@ -441,10 +442,12 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
     return q_dot
 
 
-@_jit
-def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, dt, cov_integral, cell_volume, coef, beta_h,
+def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume, coef, beta_h,
                n_sub, explicit, chunks, box, p_uniform, work):
-    """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick in one call.
+    """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick.
+
+    Plain Python calling the three kernels: compiled as one function, the
+    same calls took 30 % longer (measured).
 
     Returns the coverage integral after the tick and the integral of
     max(e, 0)^2. With ``explicit`` u is advanced in place (see _diffuse,
@@ -452,7 +455,7 @@ def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, dt, cov_integral, c
     receives max(e, 0)^2 for the DCT solver. ``box``, ``p_uniform``: see
     _source_sum.
     """
-    cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, dt, chunks) * cell_volume
+    cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, reach, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
     integral_sq = _source_sum(p, cov, inv_total, box, p_uniform) * cell_volume
     if explicit:

@@ -1,9 +1,11 @@
 """The compiled coverage stamp (paper eq. 7), the fast path of :func:`wbloc.field.stamp_coverage`.
 
-``total = add_footprints(cov, lower, cell, pts, eps2, radius, weight, chunks)`` adds
-weight * exp(-eps2 |c - x_a|^2) to every cell centre c of each agent's box
-(+-radius cells around its cell, clipped to the grid) of the C-contiguous 3-D
-array ``cov`` (2-D grids as (nx, ny, 1)) and returns the sum added. The result
+``total = add_footprints(cov, lower, cell, pts, eps2, radius, reach, weight, chunks)``
+adds weight * exp(-eps2 |c - x_a|^2) to every cell centre c of each agent's box
+(the cells whose centres lie within ``reach`` cells of the agent along each
+axis, as :func:`wbloc.field.footprint_span`; never more than ``radius`` cells
+from the agent's own cell) of the C-contiguous 3-D array ``cov`` (2-D grids as
+(nx, ny, 1)) and returns the sum added. The result
 does not depend on ``chunks`` nor on the number of threads, to the bit.
 """
 
@@ -23,10 +25,10 @@ from numba import uint64
 #   The factors stay below exp(eps2 cell^2 / 4), so nothing overflows unless the footprint is far
 #   narrower than a cell. They are computed in structure-of-arrays loops over the agents that LLVM
 #   vectorises.
-# * Rows: each box row (its contiguous run along z) is added by a helper unrolled for 9, 7, 5, 3 or 1
-#   cells; other lengths are split into such segments (8 = 7 + 1, 13 = 9 + 3 + 1), so no short loop
-#   runs per row whatever the width or the clipping. Indices there are unsigned (numba then emits no
-#   negative-index wraparound) into flat arrays (no views are made).
+# * Rows: each box row (its contiguous run along z) is added by the helper for its length, 1 to 9
+#   cells, made by one factory in which the length is a constant that LLVM unrolls (a loop with a
+#   run-time length measured 2x slower); longer rows are split into segments of 9. Indices there are
+#   unsigned (numba then emits no negative-index wraparound) into flat arrays (no views are made).
 # * Threads: one parallel region. Each chunk computes all the factors (the same values in each), cuts
 #   the slabs along x so that they hold about the same number of additions (the agents cluster: equal
 #   slabs split 61/39), and adds its slab, agent after agent. Every cell thus receives the same
@@ -37,11 +39,10 @@ from numba import uint64
 #   vectorised 1/g its ZeroDivisionError test (g > 0).
 _jit_np = numba.njit(cache=True, nogil=True, error_model="numpy")
 
-_U1, _U2, _U3, _U4, _U5, _U6, _U7, _U8 = (uint64(k) for k in range(1, 9))
 
 
 @_jit_np
-def _axis_factors(pts, lower, cell, shape, radius, eps2, weight, box, F, wgt, part):
+def _axis_factors(pts, lower, cell, shape, radius, reach, eps2, weight, box, F, wgt, part):
     """Every agent's box, factors, weight and sum (structure of arrays, indexed by agent last).
 
     box[3d], box[3d+1] = lo, hi of the box along axis d, box[3d+2] = c - radius (c: the agent's cell);
@@ -64,11 +65,12 @@ def _axis_factors(pts, lower, cell, shape, radius, eps2, weight, box, F, wgt, pa
             x = X[a]
             ci = int(math.floor((x - lo_d) / cell))
             lo = max(0, ci - radius)
+            t = (x - lo_d) / cell - 0.5  # the reference's span, within ci +- radius
             bb[a] = ci - radius
-            blo[a] = lo
-            bhi[a] = min(n_d, ci + radius + 1)
-            # offset from the box's first cell as the previous kernel had it, then to the agent's cell:
-            # the rounding of the large sum is then shared with it, and the step to e adds ~1 ulp of e
+            blo[a] = max(lo, math.ceil(t - reach))
+            bhi[a] = min(n_d, ci + radius + 1, math.floor(t + reach) + 1)
+            # offset from the first cell of ci +- radius as the first kernel had it, then to the agent's
+            # cell: the rounding of the large sum is then shared with it, the step to e adds ~1 ulp of e
             e[a] = (lo_d + (lo + 0.5) * cell - x) + (ci - lo) * cell
     ok = np.empty(nb, dtype=np.bool_)
     b0, b1, b3, b4, b6, b7 = box[0], box[1], box[3], box[4], box[6], box[7]
@@ -133,86 +135,22 @@ def _axis_factors(pts, lower, cell, shape, radius, eps2, weight, box, F, wgt, pa
         part[a] = S[a] if ok[a] else 0.0
 
 
-@_jit_np
-def _row1(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
-    """Add w G[gx + i gs] G[gy + j gs] G[gz + k gs] to flat[base + i si + j sj + k], k < 1 (0 <= i < ni, j < nj)."""
-    f0 = G[gz]
-    for ii in range(ni):
-        wi = w * G[gx + uint64(ii) * gs]
-        for jj in range(nj):
-            wij = wi * G[gy + uint64(jj) * gs]
-            p = uint64(base + ii * si + jj * sj)
-            flat[p] += wij * f0
+def _make_row(width: int):
+    """Adds w G[gx + i gs] G[gy + j gs] G[gz + k gs] to flat[base + i si + j sj + k] for 0 <= i < ni,
+    j < nj and k < ``width``, a constant: LLVM unrolls the loop over k."""
+    @_jit_np
+    def row(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
+        for ii in range(ni):
+            wi = w * G[gx + uint64(ii) * gs]
+            for jj in range(nj):
+                wij = wi * G[gy + uint64(jj) * gs]
+                p = uint64(base + ii * si + jj * sj)
+                for m in range(width):
+                    flat[p + uint64(m)] += wij * G[gz + uint64(m) * gs]
+    return row
 
 
-@_jit_np
-def _row3(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
-    """As _row1 for k < 3."""
-    f0, f1, f2 = G[gz], G[gz + gs], G[gz + _U2 * gs]
-    for ii in range(ni):
-        wi = w * G[gx + uint64(ii) * gs]
-        for jj in range(nj):
-            wij = wi * G[gy + uint64(jj) * gs]
-            p = uint64(base + ii * si + jj * sj)
-            flat[p] += wij * f0
-            flat[p + _U1] += wij * f1
-            flat[p + _U2] += wij * f2
-
-
-@_jit_np
-def _row5(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
-    """As _row1 for k < 5."""
-    f0, f1, f2, f3, f4 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs], G[gz + _U4 * gs]
-    for ii in range(ni):
-        wi = w * G[gx + uint64(ii) * gs]
-        for jj in range(nj):
-            wij = wi * G[gy + uint64(jj) * gs]
-            p = uint64(base + ii * si + jj * sj)
-            flat[p] += wij * f0
-            flat[p + _U1] += wij * f1
-            flat[p + _U2] += wij * f2
-            flat[p + _U3] += wij * f3
-            flat[p + _U4] += wij * f4
-
-
-@_jit_np
-def _row7(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
-    """As _row1 for k < 7."""
-    f0, f1, f2, f3 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs]
-    f4, f5, f6 = G[gz + _U4 * gs], G[gz + _U5 * gs], G[gz + _U6 * gs]
-    for ii in range(ni):
-        wi = w * G[gx + uint64(ii) * gs]
-        for jj in range(nj):
-            wij = wi * G[gy + uint64(jj) * gs]
-            p = uint64(base + ii * si + jj * sj)
-            flat[p] += wij * f0
-            flat[p + _U1] += wij * f1
-            flat[p + _U2] += wij * f2
-            flat[p + _U3] += wij * f3
-            flat[p + _U4] += wij * f4
-            flat[p + _U5] += wij * f5
-            flat[p + _U6] += wij * f6
-
-
-@_jit_np
-def _row9(flat, base, si, sj, ni, nj, w, G, gx, gy, gz, gs):
-    """As _row1 for k < 9."""
-    f0, f1, f2, f3, f4 = G[gz], G[gz + gs], G[gz + _U2 * gs], G[gz + _U3 * gs], G[gz + _U4 * gs]
-    f5, f6, f7, f8 = G[gz + _U5 * gs], G[gz + _U6 * gs], G[gz + _U7 * gs], G[gz + _U8 * gs]
-    for ii in range(ni):
-        wi = w * G[gx + uint64(ii) * gs]
-        for jj in range(nj):
-            wij = wi * G[gy + uint64(jj) * gs]
-            p = uint64(base + ii * si + jj * sj)
-            flat[p] += wij * f0
-            flat[p + _U1] += wij * f1
-            flat[p + _U2] += wij * f2
-            flat[p + _U3] += wij * f3
-            flat[p + _U4] += wij * f4
-            flat[p + _U5] += wij * f5
-            flat[p + _U6] += wij * f6
-            flat[p + _U7] += wij * f7
-            flat[p + _U8] += wij * f8
+_row1, _row2, _row3, _row4, _row5, _row6, _row7, _row8, _row9 = (_make_row(w) for w in range(1, 10))
 
 
 @_jit_np
@@ -234,29 +172,28 @@ def _add_slab(cov, lo_c, hi_c, box, F, wgt):
         gz = (2 * width + z0 - box[8, a]) * n + a
         base = (i0 * ny + y0) * nz + z0
         ni, w = i1 - i0, wgt[a]
-        if nk == 5:
-            _row5(flat, base, si, sj, ni, nj, w, G, gx, gy, uint64(gz), gs)
-        elif nk == 9:
-            _row9(flat, base, si, sj, ni, nj, w, G, gx, gy, uint64(gz), gs)
-        else:  # other lengths as segments of 9, 7, 5, 3, 1 cells (each cell still gets one addition)
-            k = 0
-            while k < nk:
-                rem, gk = nk - k, uint64(gz + k * n)
-                if rem >= 9:
-                    _row9(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
-                    k += 9
-                elif rem >= 7:
-                    _row7(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
-                    k += 7
-                elif rem >= 5:
-                    _row5(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
-                    k += 5
-                elif rem >= 3:
-                    _row3(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
-                    k += 3
-                else:
-                    _row1(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
-                    k += 1
+        k = 0
+        while k < nk:  # segments of at most 9 cells (each cell still gets one addition)
+            seg, gk = min(nk - k, 9), uint64(gz + k * n)
+            if seg == 9:
+                _row9(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 8:
+                _row8(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 7:
+                _row7(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 6:
+                _row6(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 5:
+                _row5(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 4:
+                _row4(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 3:
+                _row3(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            elif seg == 2:
+                _row2(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            else:
+                _row1(flat, base + k, si, sj, ni, nj, w, G, gx, gy, gk, gs)
+            k += seg
 
 
 @_jit_np
@@ -295,7 +232,7 @@ def _slab_bounds(box, nx, chunks):
 
 
 @_jit_np
-def _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, weight, part):
+def _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, reach, weight, part):
     """Chunk c of chunks: all the factors, the slabs' edges, then the additions to slab c; chunk 0
     reports the agents' sums into part."""
     nx, ny, nz = cov.shape
@@ -304,13 +241,13 @@ def _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, weight, part):
     F = np.empty((3, width, n))
     wgt = np.empty(n)
     mine = part if c == 0 else np.empty(n)
-    _axis_factors(pts, lower, cell, (nx, ny, nz), radius, eps2, weight, box, F, wgt, mine)
+    _axis_factors(pts, lower, cell, (nx, ny, nz), radius, reach, eps2, weight, box, F, wgt, mine)
     bounds = _slab_bounds(box, nx, chunks)
     _add_slab(cov, bounds[c], bounds[c + 1], box, F, wgt)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def add_footprints(cov, lower, cell, pts, eps2, radius, weight, chunks):
+def add_footprints(cov, lower, cell, pts, eps2, radius, reach, weight, chunks):
     """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
 
     The threads share slabs along x, each adding the agents in their order, so every cell receives
@@ -320,10 +257,10 @@ def add_footprints(cov, lower, cell, pts, eps2, radius, weight, chunks):
     n = pts.shape[0]
     part = np.empty(n)
     if chunks == 1:  # no parallel region to enter (~1 us)
-        _chunk(cov, 0, 1, lower, cell, pts, eps2, radius, weight, part)
+        _chunk(cov, 0, 1, lower, cell, pts, eps2, radius, reach, weight, part)
     else:
         for c in numba.prange(chunks):
-            _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, weight, part)
+            _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, reach, weight, part)
     total = 0.0
     for a in range(n):  # in agent order: the same sum for any chunks
         total += part[a]
