@@ -1,5 +1,7 @@
 """Numba kernels against their numpy references in wbloc.control and wbloc.field."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -116,3 +118,13 @@ def test_in_place_heat_step_equals_stencil_for_any_chunks_or_threads(uniform: bo
     np.testing.assert_allclose(results[0], expected, rtol=1e-13)
     for u in results[1:]:
         np.testing.assert_array_equal(u, results[0])
+
+
+def test_vectorised_exp_is_within_one_ulp_of_math_exp() -> None:
+    from wbloc.stamp import _exp_into
+    x = np.concatenate([np.linspace(-708, 708, 100_001), np.random.default_rng(5).uniform(-2, 2, 10_000), [0.0]])
+    out, bits = np.empty_like(x), np.empty(x.size, dtype=np.int64)
+    _exp_into(x, out, bits)
+    expected = np.array([math.exp(v) for v in x])
+    assert np.all(np.abs(out - expected) <= np.spacing(expected))
+    assert out[-1] == 1.0

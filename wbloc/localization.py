@@ -20,7 +20,10 @@ from wbloc.world import World
 
 #: Clearance between the ball and the robot's start configuration [m].
 START_CLEARANCE = 0.01
-#: Self-collision is checked every this many ticks (it costs about 0.1 ms).
+#: Contacts with the floor and other bodies are looked up every this many ticks
+#: (0.1 s at 50 Hz) and at every detection; self-collision, which costs about
+#: 0.1 ms, every SELF_CHECK_EVERY ticks (a multiple of it).
+OTHERS_CHECK_EVERY = 5
 SELF_CHECK_EVERY = 10
 
 
@@ -68,7 +71,8 @@ def explore(world: World, explorer, detector, ball: int, budget_s: float) -> Exp
 
     A detection without the ball in contact (floor, self) is false: the
     detector is re-armed, and a run of consecutive false ticks counts as one
-    false detection. The first detection on the ball ends the run.
+    false detection. The first detection on the ball ends the run. What else
+    the robot touches is sampled (see OTHERS_CHECK_EVERY).
     """
     q = world.joint_state()[0]
     curve, path = [], [q]
@@ -80,8 +84,9 @@ def explore(world: World, explorer, detector, ball: int, budget_s: float) -> Exp
         q = world.joint_state()[0]
         curve.append(command.ergodicity)
         path.append(q)
-        others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
         touch = detector.check()
+        if touch is not None or tick % OTHERS_CHECK_EVERY == 0:
+            others.update(other_collisions(world, ball, check_self=tick % SELF_CHECK_EVERY == 0))
         if touch is not None and touch.on_ball:
             return Exploration(touch, false_detections, others, np.array(curve), np.array(path))
         if touch is not None:

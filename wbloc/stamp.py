@@ -19,7 +19,7 @@ from numba import uint64
 
 # How add_footprints is fast and exact:
 #
-# * Factors: 4 exponentials per agent, about the agent's own cell centre (offset e_d,
+# * Factors: 4 exponentials per agent (_exp_into), about the agent's own cell centre (offset e_d,
 #   |e_d| <= cell/2): phi = exp(-eps2 |e|^2) prod_d F_d[m_d], F_d[m] = T[m] g_d^m, m = -radius..radius,
 #   with T[m] = exp(-eps2 m^2 cell^2) (once per call), g_d = exp(-2 eps2 cell e_d) and 1/g_d for m < 0.
 #   The factors stay below exp(eps2 cell^2 / 4), so nothing overflows unless the footprint is far
@@ -38,6 +38,34 @@ from numba import uint64
 # * No fastmath (a cell gets a multiply then an add, like the reference). error_model="numpy" spares the
 #   vectorised 1/g its ZeroDivisionError test (g > 0).
 _jit_np = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+# exp(x) = 2^k e^r, k = round(x / ln 2), r = x - k ln 2 (ln 2 in two parts, Cody-Waite), |r| <= ln(2) / 2,
+# e^r by its Taylor polynomial of degree 13 (truncation below 0.02 ulp), 2^k built from its exponent bits.
+_LOG2E, _LN2_HI, _LN2_LO = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
+_C = tuple(1.0 / math.factorial(k) for k in range(14))
+_EXP_LIMIT = 708.0  # |x| beyond which 2^k would leave the normal range: arguments are clamped to it
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+def _exp_into(x, out, bits):
+    """out = exp(x) elementwise (1-D arrays; ``bits`` an int64 scratch of the same size).
+
+    Within 1 ulp of math.exp for |x| <= 708 (tested), in loops LLVM vectorises:
+    about 4x faster than math.exp here. The multiply-adds may fuse (fastmath
+    "contract"), which only makes them more exact.
+    """
+    c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13 = _C[2:]
+    for a in range(x.size):
+        v = min(max(x[a], -_EXP_LIMIT), _EXP_LIMIT)
+        k = math.floor(v * _LOG2E + 0.5)
+        r = (v - k * _LN2_HI) - k * _LN2_LO
+        p = ((((((((((((c13 * r + c12) * r + c11) * r + c10) * r + c9) * r + c8) * r + c7) * r + c6) * r + c5)
+                  * r + c4) * r + c3) * r + c2) * r + 1.0) * r + 1.0
+        out[a] = p
+        bits[a] = (np.int64(k) + 1023) << 52
+    scale = bits.view(np.float64)
+    for a in range(x.size):
+        out[a] *= scale[a]
 
 
 
@@ -85,9 +113,7 @@ def _axis_factors(pts, lower, cell, shape, radius, reach, eps2, weight, box, F, 
         ey[a] = kfac * y if good else 0.0
         ez[a] = kfac * z if good else 0.0
     G = np.empty((4, nb))  # the exponentials: g_x, g_y, g_z, exp(-eps2 |e|^2)
-    for d in range(4):
-        for a in range(nb):
-            G[d, a] = math.exp(E[d, a])
+    _exp_into(E.reshape(-1), G.reshape(-1), np.empty(4 * nb, dtype=np.int64))
     table = np.empty(radius + 1)
     for m in range(radius + 1):
         table[m] = math.exp(-eps2 * (cell * m) * (cell * m))
