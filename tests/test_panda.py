@@ -225,3 +225,21 @@ def test_self_collision_equals_querying_every_pair(panda: Panda) -> None:
         assert panda.self_collision() == brute
         found.append(brute)
     assert any(found) and not all(found)
+
+
+@pytest.mark.parametrize("base", [(0.0, 0.0, 0.0), (0.3, -0.2, 0.1)])
+def test_inverse_dynamics_matches_pybullet(base) -> None:
+    """The compiled Newton-Euler torques equal calculateInverseDynamics (same masses, inertias, gravity)."""
+    panda = Panda(base_position=base)
+    gravity = (0.0, 0.0, -9.81)
+    panda.client.setGravity(*gravity)
+    rng = np.random.default_rng(6)
+    try:
+        for _ in range(30):
+            q = rng.uniform(panda.limits.lower, panda.limits.upper)
+            qd, qdd = rng.uniform(-2, 2, N_LINKS), rng.uniform(-10, 10, N_LINKS)
+            expected = panda.client.calculateInverseDynamics(panda.body_id, q.tolist(), qd.tolist(), qdd.tolist())
+            np.testing.assert_allclose(panda.inverse_dynamics(q, qd, qdd, gravity), expected, rtol=0, atol=1e-10)
+        assert np.abs(panda.inverse_dynamics(q, 0 * qd, 0 * qdd, (0.0, 0.0, 0.0))).max() == 0.0  # at rest, no gravity
+    finally:
+        panda.close()

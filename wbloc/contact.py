@@ -14,11 +14,12 @@ Two detectors with one interface: each watches every physics step of its
 
 from __future__ import annotations
 
-from operator import gt, sub
 from typing import NamedTuple, Sequence
 
+import numba
 import numpy as np
 
+from wbloc.robots.chain import chain_torques
 from wbloc.scenario import DetectorConfig
 from wbloc.world import World
 
@@ -106,9 +107,27 @@ class ContactDetector:
         return self._touch
 
 
+@numba.njit(cache=True, nogil=True)
+def _step_residual(q, qd, qd_next, tau, dt, thresholds, residual, peak, base, origins, axes, gravity, masses, coms,
+                   inertias):
+    """residual = tau - ID(q, qd, (qd_next - qd) / dt), peak = max(peak, |residual|); whether any
+    |residual_j| > thresholds_j. The model arguments are Panda.dynamics'."""
+    n = thresholds.size
+    qdd = np.empty(n)
+    for j in range(n):
+        qdd[j] = (qd_next[j] - qd[j]) / dt
+    chain_torques(q, qd, qdd, base, origins, axes, gravity, masses, coms, inertias, residual)
+    hit = False
+    for j in range(n):
+        residual[j] = tau[j] - residual[j]
+        peak[j] = max(peak[j], abs(residual[j]))
+        hit = hit or abs(residual[j]) > thresholds[j]
+    return hit
+
+
 class TorqueDetector:
-    """Joint-torque residual r = tau_measured - ID(q, q_dot, q_ddot) against PyBullet's
-    inverse dynamics, flagged when |r_j| > threshold_j for any arm joint j.
+    """Joint-torque residual r = tau_measured - ID(q, q_dot, q_ddot) against the rigid-body
+    model, flagged when |r_j| > threshold_j for any arm joint j.
 
     The model is evaluated at the state from *before* each physics step, with
     the acceleration the step produced, (q_dot_after - q_dot_before) / dt, and
@@ -116,6 +135,9 @@ class TorqueDetector:
     sensor noise of std ``noise_std`` [N m] drawn from ``rng``. In free motion
     r is then only integration round-off (the semi-implicit Euler step is
     inverted exactly); any external force shows up in the very step it acts.
+    ID is :meth:`Panda.inverse_dynamics` (compiled, with the masses and
+    inertias PyBullet simulates), equal to PyBullet's
+    ``calculateInverseDynamics`` to 1e-13 N m and several times cheaper.
     Needs dynamic simulation: the arm under velocity control, physics stepped.
 
     Torques do not say where the robot was touched. The ``link``, ``point`` and
@@ -141,13 +163,12 @@ class TorqueDetector:
         self.noise_std = noise_std
         self.rng = rng
         self.ball_id = ball_id
-        self._thresholds = self.thresholds.tolist()
-        self._residual = [0.0] * _N_ARM
-        self._peak = [0.0] * _N_ARM
+        self._residual = np.zeros(_N_ARM)
+        self._peak = np.zeros(_N_ARM)
+        self._model = world.panda.dynamics(world.gravity)
         self._robot = world.robot_id
         self._dt = world.dt_physics
         self._states = world.states  # cached: the state after a step is the next one's state before
-        self._inverse_dynamics = world.client.calculateInverseDynamics
         self._contacts = world.client.getContactPoints
         self._prev: list[tuple] | None = None  # the joint states the previous lists come from
         self._q_prev: tuple[float, ...] = ()
@@ -158,17 +179,17 @@ class TorqueDetector:
     @property
     def residual(self) -> np.ndarray:
         """(7,) residual at the last physics step [N m]."""
-        return np.array(self._residual)
+        return self._residual.copy()
 
     @property
     def peak(self) -> np.ndarray:
         """(7,) largest |residual| per joint until the first touch [N m]."""
-        return np.array(self._peak)
+        return self._peak.copy()
 
     def reset(self) -> None:
         """Forget the touch and the peak residual seen so far."""
         self._touch = None
-        self._peak = [0.0] * _N_ARM
+        self._peak[:] = 0.0
 
     def before_step(self) -> None:
         # Usually the state the last step ended in (cached by the world); read anew after a teleport.
@@ -182,19 +203,14 @@ class TorqueDetector:
         return columns
 
     def after_step(self) -> None:
-        # Plain Python on 7-vectors: several times faster than numpy at this size.
         if self._touch is not None:
             return
-        q_prev, qd_prev, dt = self._q_prev, self._qd_prev, self._dt
+        q_prev, qd_prev = self._q_prev, self._qd_prev
         _, qd, _, tau = self._remember(self._states())
-        qdd = [(v - v0) / dt for v, v0 in zip(qd, qd_prev)]
-        model = self._inverse_dynamics(self._robot, q_prev, qd_prev, qdd)
         if self.noise_std > 0:
-            tau = [t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist())]
-        self._residual = residual = list(map(sub, tau, model))
-        magnitude = list(map(abs, residual))
-        self._peak = list(map(max, self._peak, magnitude))
-        if any(map(gt, magnitude, self._thresholds)):
+            tau = tuple(t + e for t, e in zip(tau, self.rng.normal(0.0, self.noise_std, _N_ARM).tolist()))
+        if _step_residual(q_prev, qd_prev, qd, tau, self._dt, self.thresholds, self._residual, self._peak,
+                          *self._model):
             self._touch = self._attribute()
 
     def _attribute(self) -> Touch:

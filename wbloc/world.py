@@ -55,7 +55,9 @@ class World(ClientOwner):
         self._closed = False
         self.dt_physics = 1.0 / physics_hz
         self.control_dt = control_dt
-        self.client.setGravity(0.0, 0.0, -GRAVITY)
+        #: (3,) gravity [m/s^2] in the world frame.
+        self.gravity = np.array([0.0, 0.0, -GRAVITY])
+        self.client.setGravity(*self.gravity.tolist())
         self.client.setTimeStep(self.dt_physics)
         # The direct LCP solver: exact velocity tracking where the default iterative one
         # is off by ~1e-3 rad/s, and half the cost per step (it prints on connect).

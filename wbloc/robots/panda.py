@@ -125,7 +125,9 @@ class Panda(ClientOwner):
         self._link_names = [info[12].decode() for info in infos]
         joint_index = {info[1].decode(): j for j, info in enumerate(infos)}
         self._parse_urdf(ET.parse(URDF_PATH).getroot(), joint_index)
-        self._com = self._body_coms()
+        inertia = self._body_inertia()
+        self._com = list(inertia[1])
+        self._chain = SerialChain(*self._joint_frames, self.base_position, inertia)
         self._self_pairs = [(a, b) for a in range(-1, n_joints) for b in range(a + 1, n_joints)
                             if abs(self.body_of(a) - self.body_of(b)) > 1]
         self._self_links = sorted({i for pair in self._self_pairs for i in pair})
@@ -148,11 +150,8 @@ class Panda(ClientOwner):
             velocity=np.array([float(a["velocity"]) for a in limit]),
         )
         self._effort_limits = np.array([float(a["effort"]) for a in limit])
-        self._chain = SerialChain(
-            np.array([_origin(j.find("origin")) for j in arm]),
-            np.array([[float(v) for v in j.find("axis").get("xyz").split()] for j in arm]),
-            self.base_position,
-        )
+        self._joint_frames = (np.array([_origin(j.find("origin")) for j in arm]),
+                              np.array([[float(v) for v in j.find("axis").get("xyz").split()] for j in arm]))
 
         # Link frames rigidly attached to panda_link7 (fixed joints and the closed
         # fingers, whose prismatic joints sit at 0), as poses in the link-7 frame.
@@ -179,16 +178,31 @@ class Panda(ClientOwner):
                 path = URDF_PATH.parent / filename.removeprefix("package://")
                 self._collision[index] = (path, _origin(collision.find("origin")))
 
-    def _body_coms(self) -> list[np.ndarray]:
-        """Centre of mass of each paper link's body in its link frame [m].
+    def _body_inertia(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Mass [kg], centre of mass [m] and inertia about it [kg m^2] of each paper link's body,
+        in its link frame, as PyBullet simulates them.
 
-        PyBullet's local inertial position (``getDynamicsInfo[3]``, measured from
-        the URDF link frame), mass-weighted over the parts of link 7's body.
+        From ``getDynamicsInfo``: the mass, the principal moments and the local
+        inertial frame (measured from the URDF link frame); link 7's body
+        combines its parts (parallel-axis theorem).
         """
-        info = [self.client.getDynamicsInfo(self.body_id, i) for i in range(len(self._link_names))]
-        masses = np.array([info[i][0] for i in self._in_link7])
-        parts = np.array([p[:3, :3] @ info[i][3] + p[:3, 3] for i, p in self._in_link7.items()])
-        return [np.array(info[i][3]) for i in range(N_LINKS - 1)] + [masses @ parts / masses.sum()]
+        masses, coms, inertias = [], [], []
+        for link in range(1, N_LINKS + 1):
+            parts = []
+            for index in self._parts(link):
+                pose = self._in_link7.get(index, np.eye(4)) if link == N_LINKS else np.eye(4)
+                mass, _, diagonal, position, orientation = self.client.getDynamicsInfo(self.body_id, index)[:5]
+                frame = pose[:3, :3] @ np.array(self._matrix(orientation)).reshape(3, 3)
+                parts.append((mass, pose[:3, :3] @ np.array(position) + pose[:3, 3],
+                              frame @ np.diag(diagonal) @ frame.T))
+            mass = sum(m for m, _, _ in parts)
+            com = sum(m * c for m, c, _ in parts) / mass
+            inertia = sum(I + m * ((c - com) @ (c - com) * np.eye(3) - np.outer(c - com, c - com))
+                          for m, c, I in parts)
+            masses.append(mass)
+            coms.append(com)
+            inertias.append(inertia)
+        return np.array(masses), np.array(coms), np.array(inertias)
 
     @property
     def hard_limits(self) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +279,20 @@ class Panda(ClientOwner):
         if q.shape != (N_LINKS,) or points.shape != (len(indices), 3):
             raise ValueError(f"need q (7,) and points ({len(indices)}, 3), got {q.shape} and {points.shape}")
         return self._chain.states(q, indices, points)
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                         gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> np.ndarray:
+        """(7,) joint torques [N m] that give the arm acceleration ``qdd`` at (q, qd) under ``gravity``.
+
+        Compiled recursive Newton-Euler (:func:`wbloc.robots.chain.chain_torques`)
+        with the masses and inertias PyBullet simulates; PyBullet's
+        ``calculateInverseDynamics`` is the reference (tested to 1e-10 N m).
+        """
+        return self._chain.torques(q, qd, qdd, np.asarray(gravity, dtype=float))
+
+    def dynamics(self, gravity: Sequence[float]) -> tuple:
+        """The model arguments of :func:`wbloc.robots.chain.chain_torques` for ``gravity`` [m/s^2]."""
+        return self._chain.dynamics(np.asarray(gravity, dtype=float))
 
     def link_states_pybullet(self, q: np.ndarray, links: Sequence[int], points: np.ndarray) -> LinkStates:
         """:meth:`link_states` through PyBullet, the reference: teleports the arm to ``q``.
