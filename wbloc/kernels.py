@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from wbloc.grid import Grid
-from wbloc.stamp import add_footprints
+from wbloc.stamp import add_footprints, add_footprints_serial
 
 
 def set_threads(n: int) -> int:
@@ -51,6 +51,22 @@ def _source(p, cov, inv_total, out):
             os_[m] = _residual_sq(ps[m], cs[m], inv_total)
 
 
+@numba.njit(inline="always", fastmath={"reassoc"})
+def _source_slab_sum(p, cov, inv_total, box, p_uniform, i):
+    """Sum of max(p - cov * inv_total, 0)^2 over slab i's cells in ``box`` (see _source_sum)."""
+    acc = 0.0
+    for j in range(box[2], box[3]):
+        cr = cov[i, j, box[4]:box[5]]  # loops over a sliced row from 0 vectorise; over k0..k1 they did not
+        if p_uniform > 0.0:
+            for k in range(cr.size):
+                acc += _residual_sq(p_uniform, cr[k], inv_total)
+        else:
+            pr = p[i, j, box[4]:box[5]]
+            for k in range(cr.size):
+                acc += _residual_sq(pr[k], cr[k], inv_total)
+    return acc
+
+
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
 def _source_sum(p, cov, inv_total, box, p_uniform):
     """Sum over cells of max(p - cov * inv_total, 0)^2.
@@ -63,23 +79,21 @@ def _source_sum(p, cov, inv_total, box, p_uniform):
     number; within a slab the sum may be vectorised (reassociated), a
     round-off difference from the reference.
     """
-    i0, i1, j0, j1, k0, k1 = box[0], box[1], box[2], box[3], box[4], box[5]
     partial = np.zeros(p.shape[0])
-    for i in numba.prange(i0, i1):
-        acc = 0.0
-        for j in range(j0, j1):
-            cr = cov[i, j, k0:k1]  # loops over a sliced row from 0 vectorise; over k0..k1 they did not
-            if p_uniform > 0.0:
-                for k in range(cr.size):
-                    acc += _residual_sq(p_uniform, cr[k], inv_total)
-            else:
-                pr = p[i, j, k0:k1]
-                for k in range(cr.size):
-                    acc += _residual_sq(pr[k], cr[k], inv_total)
-        partial[i] = acc
+    for i in numba.prange(box[0], box[1]):
+        partial[i] = _source_slab_sum(p, cov, inv_total, box, p_uniform, i)
     total = 0.0
-    for i in range(i0, i1):
+    for i in range(box[0], box[1]):
         total += partial[i]
+    return total
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
+def _source_sum_serial(p, cov, inv_total, box, p_uniform):
+    """:func:`_source_sum` on the calling thread alone (the same slab sums, added in the same order)."""
+    total = 0.0
+    for i in range(box[0], box[1]):
+        total += _source_slab_sum(p, cov, inv_total, box, p_uniform, i)
     return total
 
 
@@ -177,6 +191,46 @@ def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work):
                 xp = work[ch, 1] if i == hi - 1 else u[i + 1]
                 _stencil_slab(xm, old, xp, u[i], coef)
                 _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, u[i])
+
+
+@_jit
+def _stencil_in_place(u, coef, old):
+    """u += coef * lap(u) (ghost-copy borders, no source) slab after slab, in place; ``old`` (2, ny, nz)
+    holds the last two slabs' old values. The same cells as _diffuse with one chunk, before its source."""
+    nx = u.shape[0]
+    for i in range(nx):
+        cur = old[i % 2]
+        _copy_slab(u[i], cur)
+        xm = cur if i == 0 else old[(i - 1) % 2]
+        xp = cur if i == nx - 1 else u[i + 1]
+        _stencil_slab(xm, cur, xp, u[i], coef)
+
+
+@_jit
+def _add_source(u, p, cov, inv_total, gain, box, p_uniform):
+    """u += gain * max(p - cov * inv_total, 0)^2 inside ``box`` (see _source_sum)."""
+    for i in range(box[0], box[1]):
+        _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, u[i])
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume, coef,
+                           box, p_uniform, old, out):
+    """One explicit substep's work in two tasks, run side by side when there are two threads.
+
+    Task 0: the stamp (eq. 7) into ``cov`` and the source's integral; task 1:
+    the stencil of u, which does not depend on the new coverage. out =
+    [coverage integral, integral of max(e, 0)^2]; the source is then added
+    by _add_source. Each task runs on one thread as the one-chunk kernels do,
+    so the result is theirs to the bit whatever the threads.
+    """
+    for task in numba.prange(2):
+        if task == 0:
+            total = cov_integral + add_footprints_serial(cov, lower, cell, pts, eps2, radius, reach, dt) * cell_volume
+            out[0] = total
+            out[1] = _source_sum_serial(p, cov, 1.0 / total if total > 0 else 0.0, box, p_uniform) * cell_volume
+        else:
+            _stencil_in_place(u, coef, old)
 
 
 @numba.njit(inline="always")
@@ -466,8 +520,10 @@ def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_inte
                n_sub, explicit, chunks, box, p_uniform, work):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick.
 
-    Plain Python calling the three kernels: compiled as one function, the
-    same calls took 30 % longer (measured).
+    Plain Python calling the compiled kernels: compiled as one function, the
+    same calls took 30 % longer (measured). With one explicit substep, the
+    stamp and the stencil run side by side (_cover_while_diffusing), else
+    one after the other, each over ``chunks`` slabs.
 
     Returns the coverage integral after the tick and the integral of
     max(e, 0)^2. With ``explicit`` u is advanced in place (see _diffuse,
@@ -475,6 +531,14 @@ def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_inte
     receives max(e, 0)^2 for the DCT solver. ``box``, ``p_uniform``: see
     _source_sum.
     """
+    if explicit and n_sub == 1:
+        out = np.empty(2)
+        _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume,
+                               coef, box, p_uniform, work[0, 2:], out)
+        cov_integral, integral_sq = out[0], out[1]
+        scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
+        _add_source(u, p, cov, 1.0 / cov_integral if cov_integral > 0 else 0.0, beta_h * scale, box, p_uniform)
+        return cov_integral, integral_sq
     cov_integral += add_footprints(cov, lower, cell, pts, eps2, radius, reach, dt, chunks) * cell_volume
     inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
     integral_sq = _source_sum(p, cov, inv_total, box, p_uniform) * cell_volume

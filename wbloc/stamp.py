@@ -272,6 +272,18 @@ def _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, reach, weight, part):
     _add_slab(cov, bounds[c], bounds[c + 1], box, F, wgt)
 
 
+@_jit_np
+def add_footprints_serial(cov, lower, cell, pts, eps2, radius, reach, weight):
+    """:func:`add_footprints` on the calling thread alone (the same result, to the bit)."""
+    n = pts.shape[0]
+    part = np.empty(n)
+    _chunk(cov, 0, 1, lower, cell, pts, eps2, radius, reach, weight, part)
+    total = 0.0
+    for a in range(n):  # in agent order: the same sum for any chunks
+        total += part[a]
+    return total
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def add_footprints(cov, lower, cell, pts, eps2, radius, reach, weight, chunks):
     """Add weight * phi(x - x_a) to every cell of each agent's box; returns the sum added.
@@ -280,13 +292,12 @@ def add_footprints(cov, lower, cell, pts, eps2, radius, reach, weight, chunks):
     the same additions in the same order whatever ``chunks`` and the number of threads are. Each
     chunk computes all the agents' factors: ``chunks`` should not exceed the threads.
     """
+    if chunks == 1:  # no parallel region to enter (~1 us)
+        return add_footprints_serial(cov, lower, cell, pts, eps2, radius, reach, weight)
     n = pts.shape[0]
     part = np.empty(n)
-    if chunks == 1:  # no parallel region to enter (~1 us)
-        _chunk(cov, 0, 1, lower, cell, pts, eps2, radius, reach, weight, part)
-    else:
-        for c in numba.prange(chunks):
-            _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, reach, weight, part)
+    for c in numba.prange(chunks):
+        _chunk(cov, c, chunks, lower, cell, pts, eps2, radius, reach, weight, part)
     total = 0.0
     for a in range(n):  # in agent order: the same sum for any chunks
         total += part[a]
