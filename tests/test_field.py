@@ -187,3 +187,23 @@ def test_multilinear_sampling_is_exact_for_linear_fields(grid: Grid) -> None:
     (v_out, v_edge), (g_out, g_edge) = sample_multilinear(grid, u, np.stack([outside, edge]))
     assert v_out == pytest.approx(v_edge)
     assert g_out[0] == 0 and g_out[1:] == pytest.approx(slope[1:])
+
+
+@pytest.mark.parametrize("alpha", [3e-4, 3e-3], ids=["one-substep", "substeps"])
+def test_fast_path_does_not_depend_on_threads(alpha: float) -> None:
+    """One substep runs the stamp and the stencil side by side, several run them in turn: the same to the bit."""
+    grid = GRIDS[1]
+    target = targets.uniform_box(grid, np.array(grid.lower) + 0.04, np.array(grid.upper) - 0.04)
+    rng = np.random.default_rng(9)
+    paths = [rng.uniform(grid.lower, grid.upper, (40, grid.dim)) for _ in range(8)]
+    runs = []
+    for threads in (1, 2):
+        kernels.set_threads(threads)
+        f = F.HeatField(grid, target, alpha=alpha, beta=1.0, sigma=1.5 * grid.cell, dt=0.05)
+        metrics = [f.step(x) for x in paths]
+        runs.append((metrics, f.u.copy(), f.coverage.copy()))
+    kernels.set_threads(1)
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])
+    assert (F.explicit_substeps(grid, alpha, 0.05) == 1) == (alpha == 3e-4)
