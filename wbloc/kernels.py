@@ -51,9 +51,13 @@ def _source(p, cov, inv_total, out):
             os_[m] = _residual_sq(ps[m], cs[m], inv_total)
 
 
-@numba.njit(inline="always", fastmath={"reassoc"})
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _source_slab_sum(p, cov, inv_total, box, p_uniform, i):
-    """Sum of max(p - cov * inv_total, 0)^2 over slab i's cells in ``box`` (see _source_sum)."""
+    """Sum of max(p - cov * inv_total, 0)^2 over slab i's cells in ``box`` (see _source_sum).
+
+    A call, not inlined: reassociated, the sum's rounding depends on how it is
+    compiled, and every caller must get the same bits.
+    """
     acc = 0.0
     for j in range(box[2], box[3]):
         cr = cov[i, j, box[4]:box[5]]  # loops over a sliced row from 0 vectorise; over k0..k1 they did not
@@ -67,7 +71,16 @@ def _source_slab_sum(p, cov, inv_total, box, p_uniform, i):
     return acc
 
 
-@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
+@numba.njit(cache=True, nogil=True)
+def _sum_in_order(values):
+    """values[0] + values[1] + ... strictly in order (not reassociated: the same bits for every caller)."""
+    total = 0.0
+    for v in values:
+        total += v
+    return total
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _source_sum(p, cov, inv_total, box, p_uniform):
     """Sum over cells of max(p - cov * inv_total, 0)^2.
 
@@ -82,19 +95,16 @@ def _source_sum(p, cov, inv_total, box, p_uniform):
     partial = np.zeros(p.shape[0])
     for i in numba.prange(box[0], box[1]):
         partial[i] = _source_slab_sum(p, cov, inv_total, box, p_uniform, i)
-    total = 0.0
-    for i in range(box[0], box[1]):
-        total += partial[i]
-    return total
+    return _sum_in_order(partial)
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
+@numba.njit(cache=True, nogil=True)
 def _source_sum_serial(p, cov, inv_total, box, p_uniform):
     """:func:`_source_sum` on the calling thread alone (the same slab sums, added in the same order)."""
-    total = 0.0
+    partial = np.zeros(p.shape[0])
     for i in range(box[0], box[1]):
-        total += _source_slab_sum(p, cov, inv_total, box, p_uniform, i)
-    return total
+        partial[i] = _source_slab_sum(p, cov, inv_total, box, p_uniform, i)
+    return _sum_in_order(partial)
 
 
 def support_box(p: np.ndarray) -> np.ndarray:
@@ -516,14 +526,21 @@ def _consensus(jac_all, body_index, wrench, twist_cols, rows, volumes, dim, damp
     return q_dot
 
 
+#: With several threads and one explicit substep, the stamp and the stencil run side by side when
+#: the stamp adds at least this many cells per grid cell (800 agents on the localization grid: 1.1);
+#: else, as with one agent, sharing each between the threads is faster.
+SIDE_BY_SIDE = 0.5
+
+
 def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume, coef, beta_h,
                n_sub, explicit, chunks, box, p_uniform, work):
     """Eqs. 7, 9, 2, 1, 3 and (explicit) 4-5 over one tick.
 
     Plain Python calling the compiled kernels: compiled as one function, the
-    same calls took 30 % longer (measured). With one explicit substep, the
-    stamp and the stencil run side by side (_cover_while_diffusing), else
-    one after the other, each over ``chunks`` slabs.
+    same calls took 30 % longer (measured). With one explicit substep and a
+    stamp large enough (SIDE_BY_SIDE), the stamp and the stencil run side by
+    side (_cover_while_diffusing); else one after the other, each shared
+    over ``chunks`` slabs. Both give the same bits.
 
     Returns the coverage integral after the tick and the integral of
     max(e, 0)^2. With ``explicit`` u is advanced in place (see _diffuse,
@@ -531,7 +548,8 @@ def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_inte
     receives max(e, 0)^2 for the DCT solver. ``box``, ``p_uniform``: see
     _source_sum.
     """
-    if explicit and n_sub == 1:
+    footprint = (2.0 * reach + 1.0) ** (3 if cov.shape[2] > 1 else 2)  # cells an agent covers, about
+    if explicit and n_sub == 1 and chunks > 1 and pts.shape[0] * footprint >= SIDE_BY_SIDE * cov.size:
         out = np.empty(2)
         _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume,
                                coef, box, p_uniform, work[0, 2:], out)
