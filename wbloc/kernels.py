@@ -173,47 +173,52 @@ def _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, out):
                 o[k] += gain * _residual_sq(pr[k], cr[k], inv_total)
 
 
+@_jit
+def _stencil_chunk(u, coef, lo, hi, halo, old):
+    """u += coef * lap(u) (ghost-copy borders, no source) on slabs lo <= i < hi, in order and in place.
+
+    ``halo`` (2, ny, nz): the old slabs lo - 1 and hi (the edge slab itself at
+    the grid's border), saved before any chunk writes; ``old`` (2, ny, nz)
+    holds the last two slabs' old values, each copied aside before its slab
+    is overwritten.
+    """
+    for i in range(lo, hi):
+        cur = old[i % 2]
+        _copy_slab(u[i], cur)
+        xm = halo[0] if i == lo else old[(i - 1) % 2]
+        xp = halo[1] if i == hi - 1 else u[i + 1]
+        _stencil_slab(xm, cur, xp, u[i], coef)
+
+
+@_jit
+def _save_halos(u, work):
+    """work[ch, 0:2] = the old slabs just outside chunk ch of u's x-slabs (see _stencil_chunk)."""
+    nx, chunks = u.shape[0], work.shape[0]
+    for ch in range(chunks):
+        lo, hi = ch * nx // chunks, (ch + 1) * nx // chunks
+        _copy_slab(u[max(lo - 1, 0)], work[ch, 0])
+        _copy_slab(u[min(hi, nx - 1)], work[ch, 1])
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work):
     """n_sub forward-Euler substeps of u += coef * lap(u) + gain * max(p - cov * inv_total, 0)^2, in place.
 
-    Ghost-copy borders. The source is computed in the stencil's pass rather
-    than read from an array, and only inside ``box`` (see _source_sum). No
-    second grid: each chunk of x-slabs is updated in order by one thread,
-    which copies each slab's old values aside before overwriting it;
-    ``work`` (chunks, 4, ny, nz) holds per chunk the old slabs at its two
-    edges (saved before any chunk writes) and the last two old slabs. Every
-    cell is computed the same way whatever the number of chunks.
+    Ghost-copy borders. The source is computed rather than read from an
+    array, and only inside ``box`` (see _source_sum). No second grid: each
+    chunk of x-slabs is updated in order by one thread (_stencil_chunk, with
+    ``work`` (chunks, 4, ny, nz): its halo, then its two old slabs), then gets
+    its source. Every cell is computed the same way whatever the number of chunks.
     """
     nx = u.shape[0]
     chunks = work.shape[0]
     for _ in range(n_sub):
-        for ch in range(chunks):
-            lo, hi = ch * nx // chunks, (ch + 1) * nx // chunks
-            _copy_slab(u[max(lo - 1, 0)], work[ch, 0])
-            _copy_slab(u[min(hi, nx - 1)], work[ch, 1])
+        _save_halos(u, work)
         for ch in numba.prange(chunks):
             lo, hi = ch * nx // chunks, (ch + 1) * nx // chunks
+            _stencil_chunk(u, coef, lo, hi, work[ch, :2], work[ch, 2:])
             for i in range(lo, hi):
-                old = work[ch, 2 + i % 2]
-                _copy_slab(u[i], old)
-                xm = work[ch, 0] if i == lo else work[ch, 2 + (i - 1) % 2]
-                xp = work[ch, 1] if i == hi - 1 else u[i + 1]
-                _stencil_slab(xm, old, xp, u[i], coef)
                 _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, u[i])
-
-
-@_jit
-def _stencil_in_place(u, coef, old):
-    """u += coef * lap(u) (ghost-copy borders, no source) slab after slab, in place; ``old`` (2, ny, nz)
-    holds the last two slabs' old values. The same cells as _diffuse with one chunk, before its source."""
-    nx = u.shape[0]
-    for i in range(nx):
-        cur = old[i % 2]
-        _copy_slab(u[i], cur)
-        xm = cur if i == 0 else old[(i - 1) % 2]
-        xp = cur if i == nx - 1 else u[i + 1]
-        _stencil_slab(xm, cur, xp, u[i], coef)
 
 
 @_jit
@@ -225,14 +230,15 @@ def _add_source(u, p, cov, inv_total, gain, box, p_uniform):
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume, coef,
-                           box, p_uniform, old, out):
+                           box, p_uniform, work, out):
     """One explicit substep's work in two tasks, run side by side when there are two threads.
 
     Task 0: the stamp (eq. 7) into ``cov`` and the source's integral; task 1:
     the stencil of u, which does not depend on the new coverage. out =
     [coverage integral, integral of max(e, 0)^2]; the source is then added
-    by _add_source. Each task runs on one thread as the one-chunk kernels do,
-    so the result is theirs to the bit whatever the threads.
+    by _add_source. Each task runs on one thread as the one-chunk kernels do
+    (``work``: one chunk's, as in _diffuse), so the result is theirs to the
+    bit whatever the threads.
     """
     for task in numba.prange(2):
         if task == 0:
@@ -240,7 +246,8 @@ def _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt,
             out[0] = total
             out[1] = _source_sum_serial(p, cov, 1.0 / total if total > 0 else 0.0, box, p_uniform) * cell_volume
         else:
-            _stencil_in_place(u, coef, old)
+            _save_halos(u, work)
+            _stencil_chunk(u, coef, 0, u.shape[0], work[0, :2], work[0, 2:])
 
 
 @numba.njit(inline="always")
@@ -552,7 +559,7 @@ def field_step(cov, p, s, u, lower, cell, pts, eps2, radius, reach, dt, cov_inte
     if explicit and n_sub == 1 and chunks > 1 and pts.shape[0] * footprint >= SIDE_BY_SIDE * cov.size:
         out = np.empty(2)
         _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume,
-                               coef, box, p_uniform, work[0, 2:], out)
+                               coef, box, p_uniform, work[:1], out)
         cov_integral, integral_sq = out[0], out[1]
         scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
         _add_source(u, p, cov, 1.0 / cov_integral if cov_integral > 0 else 0.0, beta_h * scale, box, p_uniform)

@@ -124,18 +124,19 @@ class Panda(ClientOwner):
         infos = [self.client.getJointInfo(self.body_id, j) for j in range(n_joints)]
         self._link_names = [info[12].decode() for info in infos]
         joint_index = {info[1].decode(): j for j, info in enumerate(infos)}
-        self._parse_urdf(ET.parse(URDF_PATH).getroot(), joint_index)
+        joint_frames = self._parse_urdf(ET.parse(URDF_PATH).getroot(), joint_index)
         inertia = self._body_inertia()
         self._com = list(inertia[1])
-        self._chain = SerialChain(*self._joint_frames, self.base_position, inertia)
+        self._chain = SerialChain(*joint_frames, self.base_position, inertia)
         self._self_pairs = [(a, b) for a in range(-1, n_joints) for b in range(a + 1, n_joints)
                             if abs(self.body_of(a) - self.body_of(b)) > 1]
         self._self_links = sorted({i for pair in self._self_pairs for i in pair})
         self._meshes: dict[int, trimesh.Trimesh] = {}
         self._indices: dict[tuple[int, ...], np.ndarray] = {}  # paper links -> PyBullet indices
 
-    def _parse_urdf(self, root: ET.Element, joint_index: dict[str, int]) -> None:
-        """Limits, the rigid parts of link 7's body and their collision meshes, from the URDF."""
+    def _parse_urdf(self, root: ET.Element, joint_index: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Limits, the rigid parts of link 7's body and their collision meshes, from the URDF;
+        returns the arm joints' origins and axes (see SerialChain)."""
         joints = {j.get("name"): j for j in root.iter("joint")}
         arm = [joints[f"panda_joint{k}"] for k in range(1, N_LINKS + 1)]
         limit = [j.find("limit").attrib for j in arm]
@@ -150,8 +151,8 @@ class Panda(ClientOwner):
             velocity=np.array([float(a["velocity"]) for a in limit]),
         )
         self._effort_limits = np.array([float(a["effort"]) for a in limit])
-        self._joint_frames = (np.array([_origin(j.find("origin")) for j in arm]),
-                              np.array([[float(v) for v in j.find("axis").get("xyz").split()] for j in arm]))
+        joint_frames = (np.array([_origin(j.find("origin")) for j in arm]),
+                        np.array([[float(v) for v in j.find("axis").get("xyz").split()] for j in arm]))
 
         # Link frames rigidly attached to panda_link7 (fixed joints and the closed
         # fingers, whose prismatic joints sit at 0), as poses in the link-7 frame.
@@ -177,6 +178,7 @@ class Panda(ClientOwner):
                 filename = collision.find("geometry/mesh").get("filename")
                 path = URDF_PATH.parent / filename.removeprefix("package://")
                 self._collision[index] = (path, _origin(collision.find("origin")))
+        return joint_frames
 
     def _body_inertia(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Mass [kg], centre of mass [m] and inertia about it [kg m^2] of each paper link's body,
