@@ -10,10 +10,13 @@ from scipy.spatial import cKDTree
 
 from wbloc import Panda, load_scenario, run_trial
 from wbloc.experiments import SCENARIO_DIR, builders
+from wbloc.experiments.localization import PROBE_LEVEL, SPREAD_PROBES, BeliefTracker
+from wbloc.experiments.scenario import BeliefConfig
 from wbloc.hedac import HeatField
 from wbloc.hedac.grid import Box, Grid
-from wbloc.sensing.belief import Belief, check_radius
+from wbloc.sensing.belief import Belief, check_radius, spread_ball, spread_cells
 from wbloc.sensing.isolation import surface_points
+from wbloc.sim.detectors import Touch
 
 RADIUS = 0.0335
 BOX = Box((0.25, -0.25, 0.10), (0.75, 0.25, 0.60))
@@ -68,6 +71,34 @@ def test_free_space_removes_mass_only_where_the_links_came(model: Panda) -> None
     assert 0 < belief.mass_swept < 1 and belief.weights.sum() == pytest.approx(1.0)
 
 
+def _swept_by_lookup(belief: Belief, q: np.ndarray) -> np.ndarray:
+    """The cells free space sweeps at ``q``, by the definition in numpy: every cell, every link, the
+    nearest node's signed distance at least a cell's farthest corner inside ``limit``."""
+    d = belief.distances
+    states = belief.model.link_states(q, list(range(1, 8)), np.zeros((7, 3)))
+    swept = np.zeros(len(belief.cells), dtype=bool)
+    for link in range(7):
+        local = (belief.cells - states.origin[link]) @ states.rotation[link]
+        node = np.floor((local - d.lower[link]) / d.spacing + 0.5).astype(int)
+        inside = np.all((node >= 0) & (node < d.shape[link]), axis=1)
+        flat = d.offset[link] + np.ravel_multi_index(np.clip(node, 0, d.shape[link] - 1).T, d.shape[link])
+        distance = np.where(inside, d.values[flat], d.reach)
+        swept |= distance <= belief.limit - belief.cell_radius
+    return swept
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_carving_sweeps_exactly_the_cells_the_lookup_defines(model: Panda, seed: int) -> None:
+    """The compiled carve visits each link's cells in its own frame's box only: the same cells are lowered
+    as by looking every cell up on every link."""
+    belief = _belief(model)
+    for q in _path(model, seed, 25)[::6]:
+        expected = belief._cell_swept | _swept_by_lookup(belief, q)
+        belief.carve(q)
+        np.testing.assert_array_equal(belief._cell_swept, expected)
+    assert 0 < belief._cell_swept.sum() < len(belief.cells)
+
+
 def test_particles_are_carved_by_the_links_too(model: Panda) -> None:
     belief = _belief(model)
     path = _path(model, 4, 20)
@@ -113,6 +144,24 @@ def test_occupancy_spreads_the_belief_over_the_ball(model: Panda) -> None:
     assert np.all(occupancy.reshape(-1)[outside] == 0)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_gathered_cells_spread_as_the_scattered_ball_to_the_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    shape = tuple(rng.integers(3, 12, 3))
+    dims = np.array([rng.integers(1, n + 1) for n in shape], dtype=np.int64)
+    first = np.array([rng.integers(0, n - d + 1) for n, d in zip(shape, dims)], dtype=np.int64)
+    r = rng.uniform(0.5, 2.5)
+    span = np.arange(-int(r), int(r) + 1)
+    ball = np.array(np.meshgrid(span, span, span, indexing="ij")).reshape(3, -1).T
+    ball = np.ascontiguousarray(ball[np.sum(ball**2, axis=1) <= r * r], dtype=np.int64)
+    weights = np.where(rng.random(int(np.prod(dims))) < 0.3, 0.0, rng.random(int(np.prod(dims))))
+    index = np.stack(np.unravel_index(np.arange(len(weights)), dims), axis=1) + first
+    scattered, gathered = np.zeros(shape), np.zeros(shape)
+    spread_ball(np.ascontiguousarray(index), weights, ball, scattered)
+    spread_cells(weights, dims, first, ball, gathered)
+    np.testing.assert_array_equal(gathered, scattered)
+
+
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_a_new_target_steers_both_field_paths_alike(backend: str) -> None:
     grid = Grid((0.0, 0.0, 0.0), 0.05, (8, 9, 10))
@@ -156,6 +205,31 @@ def test_a_fixed_ball_near_each_side_of_the_cube_is_localized(position) -> None:
     assert r["found"] and r["time_localized_s"] is not None
     assert r["credible_radius_m"] <= s.belief.tolerance_m
     assert r["estimate_error_m"] <= 2 * s.belief.tolerance_m
+
+
+@pytest.mark.parametrize("consistent", [True, False], ids=["touch-on-a-ball", "outlier-touch"])
+def test_probes_around_a_concentrated_belief_then_hedac_explores_a_spread_one(model: Panda, consistent: bool) -> None:
+    """A touch on a ball inside the box concentrates the belief: probes go on around its mean. A touch no
+    ball in the box can explain (0.3 m beyond its face) leaves the belief spread: SPREAD_PROBES probes at
+    the centre that touch implies, then no probe, and HEDAC's target is the belief again."""
+    belief = _belief(model)
+    field = HeatField(GRID, np.ones(GRID.shape), alpha=1e-3, beta=1.0, sigma=0.013, dt=0.02)
+    config = BeliefConfig()
+    tracker = BeliefTracker(belief, config, model, 0.02, field, localize=True, workspace=GRID.box)
+    q = _path(model, 3, 1)[0]
+    centre = np.array([0.5, 0.0, 0.35]) if consistent else np.array([0.5, 0.0, 0.95])
+    normal = np.array([0.0, 0.0, 1.0])
+    assert not tracker.on_touch(Touch(1.0, "panda_link7", 7, centre - RADIUS * normal, normal, True), q)
+    assert (belief.credible_radius(PROBE_LEVEL) <= config.probe_radius_m) == consistent
+    for _ in range(SPREAD_PROBES):  # each probe given up (as on a detection of the floor): the next one
+        assert tracker.command(q) is not None and not tracker.exploring
+        tracker.on_other()
+        tracker.after_tick(q, 1.0)
+    assert tracker.exploring != consistent and (tracker.command(q) is None) != consistent
+    before = field.target.copy()
+    for _ in range(config.update_every):
+        tracker.after_tick(q, 1.0)
+    assert np.array_equal(field.target, before) == consistent
 
 
 def test_the_cells_tile_the_prior_box_and_the_radius_is_checked(model: Panda) -> None:

@@ -119,7 +119,8 @@ def test_bench_json_is_one_clean_object() -> None:
         (["--steps", "12", "--repeats", "1"],
          {"wholebody_steps_per_s", "ee_steps_per_s", "reference_wholebody_steps_per_s", "smc_wholebody_steps_per_s",
           "agents", "grid"}),
-        (["--realtime", "0.5", "--repeats", "1"], {"realtime_factor", "explorer_us_per_tick", "rest_us_per_tick"}),
+        (["--realtime", "0.5", "--repeats", "1"],
+         {"realtime_factor", "explorer_us_per_tick", "rest_us_per_tick", "physics_us_per_tick"}),
     ]:
         done = subprocess.run([sys.executable, "-m", "wbloc", "bench", "--json", *args],
                               capture_output=True, text=True, timeout=600)
@@ -127,6 +128,7 @@ def test_bench_json_is_one_clean_object() -> None:
         result = json.loads(done.stdout)
         assert keys <= result.keys()
     assert result["false_detections"] == 0 and result["agents"] == 800
+    assert 0 < result["physics_us_per_tick"] < result["rest_us_per_tick"]  # the PyBullet steps are part of the rest
 
 
 def test_a_scenario_given_as_a_pipe_is_read_once_and_copied_exactly(small_scenario, tmp_path) -> None:

@@ -91,6 +91,17 @@ def test_support_box_is_the_smallest_box_holding_every_positive_cell() -> None:
     p[1, 2, 3] = p[4, 5, 3] = p[2, 3, 6] = 0.5
     np.testing.assert_array_equal(kernels.support_box(p), [1, 5, 2, 6, 3, 7])
     assert kernels.support_box(np.ones((3, 4, 1))).tolist() == [0, 3, 0, 4, 0, 1]
+    assert kernels.support_box(np.zeros((3, 4, 5))).tolist() == [0] * 6
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_compiled_support_box_equals_the_bounds_of_numpy_nonzero(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    shape = tuple(rng.integers(1, 9, 3))
+    p = np.where(rng.random(shape) < rng.choice([0.01, 0.1, 0.5]), rng.random(shape), -rng.random(shape))
+    where = np.nonzero(p > 0)
+    expected = [v for w in where for v in (w.min(), w.max() + 1)] if where[0].size else [0] * 6
+    assert kernels.support_box(p).tolist() == expected
 
 
 @pytest.mark.parametrize("uniform", [False, True], ids=["any-target", "uniform-target"])

@@ -120,9 +120,10 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
     scenario's rate, control at its tick, 800 agents. The wall time per control
     tick is split into the explorer's, the detector's (the observer, every
     physics step), the belief's (free space and, for a belief variant, the
-    HEDAC target every few ticks; counted in the rest) and the rest (PyBullet:
-    physics, commands, state reads, the ground truth). A contact isolation, which runs only at a detection, is timed
-    on its own.
+    HEDAC target every few ticks; counted in the rest) and the rest, of which
+    PyBullet's physics steps (``stepSimulation``) are timed apart (the rest:
+    commands, state reads, the ground truth). A contact isolation, which runs
+    only at a detection, is timed on its own.
     """
     from wbloc.experiments.localization import LocalizationTrial, explore
 
@@ -135,6 +136,9 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
         explorer.tick = timed_tick
         timed_detector = _Timed(detector.after_step)
         detector.after_step = timed_detector
+        world = trial.search.world
+        timed_physics = _Timed(world._step_simulation)
+        world._step_simulation = timed_physics
         tracker = trial.tracker
         timed_belief = _Timed(tracker.after_tick) if tracker is not None else None
         if tracker is not None:
@@ -159,6 +163,7 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
             "explorer_us_per_tick": round(timed_tick.seconds / ticks * 1e6, 1),
             "detector_us_per_tick": round(timed_detector.seconds / ticks * 1e6, 1),
             "rest_us_per_tick": round((wall - timed_tick.seconds - timed_detector.seconds) / ticks * 1e6, 1),
+            "physics_us_per_tick": round(timed_physics.seconds / ticks * 1e6, 1),
             "belief_us_per_tick": round(timed_belief.seconds / ticks * 1e6, 1) if timed_belief else None,
             "isolation_ms_per_detection": isolation_ms, "detector": s.detector.kind, "sensing": s.sensing.preset,
             "false_detections": search.false_detections, "false_alarms": search.false_alarms,
@@ -177,7 +182,7 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
     set_threads(1)
     median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
     keys = ("realtime_factor", "explorer_us_per_tick", "detector_us_per_tick", "rest_us_per_tick",
-            "belief_us_per_tick")
+            "physics_us_per_tick", "belief_us_per_tick")
     return {**median[threads], "threads": threads, "repeats": repeats,
             "single_thread": {k: median[1][k] for k in keys},
             "belief_single_thread": {k: median[BELIEF_VARIANT][k] for k in keys}}
@@ -198,6 +203,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {'explorer per tick':<26}{one['explorer_us_per_tick']:>12.0f}{r['explorer_us_per_tick']:>12.0f}  us")
         print(f"  {'detector (observer)':<26}{one['detector_us_per_tick']:>12.0f}{r['detector_us_per_tick']:>12.0f}  us")
         print(f"  {'physics and the rest':<26}{one['rest_us_per_tick']:>12.0f}{r['rest_us_per_tick']:>12.0f}  us")
+        print(f"  {'  of which PyBullet steps':<26}{one['physics_us_per_tick']:>12.0f}{r['physics_us_per_tick']:>12.0f}  us")
         b = r["belief_single_thread"]
         beside = one["belief_us_per_tick"]
         print(f"  {BELIEF_VARIANT}, 1 thread: {b['realtime_factor']:.1f}x real time, the belief "

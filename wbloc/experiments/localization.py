@@ -54,6 +54,10 @@ PROBE_GAIN = 10.0  # [1/s] toward the waypoint, within the leg's speed
 PROBE_ACCEL = 2.0  # [m/s^2]
 PROBE_ANGLE_DEG = 90.0
 PROBE_PAST_M = 0.015
+#: The share of the belief that must lie within ``probe_radius_m`` of its mean for it to be probed around.
+PROBE_LEVEL = 0.5
+#: Probes around the centre the last touch alone implies, when the belief is more spread, before HEDAC explores.
+SPREAD_PROBES = 3
 
 Detector = ContactDetector | TorqueDetector | ProprioceptiveDetector
 
@@ -164,7 +168,11 @@ class BeliefTracker:
     then, while the 95 % credible radius is above the tolerance, probes
     (:class:`Probe`): the touched point backs off along the normal and comes at
     the believed centre from the direction, PROBE_ANGLE_DEG from the last touch,
-    that is farthest from all the directions tried.
+    that is farthest from all the directions tried. A belief too spread to probe
+    around (less than PROBE_LEVEL of it within ``probe_radius_m`` of its mean: a
+    touch it takes for an outlier) is probed around the centre the last touch
+    alone implies, SPREAD_PROBES times; then HEDAC explores it, its target the
+    belief, until a new touch.
     """
 
     def __init__(self, belief: Belief, config: BeliefConfig, model: Panda, dt: float,
@@ -180,6 +188,9 @@ class BeliefTracker:
         self._last: tuple[int, np.ndarray] | None = None  # (link, point in its frame) of the last touch
         self._tried: list[np.ndarray] = []  # surface directions (from the believed centre) probed or touched
         self._ticks = 0
+        self._spread = False  # the belief is too spread to probe around its mean
+        self._spread_probes = 0  # probes around the last touch's centre since that touch
+        self._implied: np.ndarray | None = None  # the centre the last touch alone implies
         #: The belief's grid weights at a few moments before the first touch (time, weights), for figures.
         self.snapshots: list[tuple[float, np.ndarray]] = []
 
@@ -204,12 +215,13 @@ class BeliefTracker:
         self._ticks += 1
         if not belief.particles and (self._ticks % SNAPSHOT_EVERY == 0 or self._ticks == 1):
             self.snapshots.append((time_s, belief.weights.copy()))
-        if self.field is not None and not self.touches and self._ticks % self.config.update_every == 0:
+        update = self._ticks % self.config.update_every == 0
+        if self.field is not None and self.exploring and update:
             self.field.set_target(belief.occupancy())
         if self.localize and self.touches and not self.localized:
-            if self._ticks % self.config.update_every == 0 and belief.credible_radius() <= self.config.tolerance_m:
+            if update and self._gauge():
                 self.localized_s = time_s  # free space alone narrowed it down
-            elif self._probe is None or self._probe.done:
+            elif not self.exploring and (self._probe is None or self._probe.done):
                 self._plan(q)
 
     def on_touch(self, touch: Touch, q: np.ndarray) -> bool:
@@ -220,14 +232,28 @@ class BeliefTracker:
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         if not self.localize:
             return True
-        if self.belief.credible_radius() <= self.config.tolerance_m:
+        if self._gauge():
             self.localized_s = touch.time_s
             return True
         states = self.model.link_states(q, [touch.body], np.zeros((1, 3)))
         self._last = (touch.body, states.rotation[0].T @ (touch.point - states.origin[0]))
         self._tried.append(touch.point - self.belief.mean)
+        self._implied, self._spread_probes = touch.point + self.belief.radius * touch.normal, 0
         self._plan(q)
         return False
+
+    def _gauge(self) -> bool:
+        """Whether the belief localizes the ball; else whether it is too spread to probe around its mean."""
+        localized, half = self.belief.credible_radii((0.95, PROBE_LEVEL))
+        if localized <= self.config.tolerance_m:
+            return True
+        self._spread = half > self.config.probe_radius_m
+        return False
+
+    @property
+    def exploring(self) -> bool:
+        """HEDAC drives: before the first touch, or on a spread belief once the last touch's centre was probed."""
+        return not self.touches or (self._spread and self._spread_probes > SPREAD_PROBES)
 
     @property
     def localized(self) -> bool:
@@ -238,8 +264,13 @@ class BeliefTracker:
         untried direction farthest from those tried, then in at the centre."""
         if self._last is None:
             return
+        self._spread_probes += self._spread
+        if self.exploring:
+            self._probe = None
+            return
         link, local = self._last
-        centre, radius = self.belief.mean, self.belief.radius
+        centre = self._implied if self._spread else self.belief.mean
+        radius = self.belief.radius
         point = self.model.link_states(q, [link], local[None]).point[0]
         u0 = point - centre
         u0 = u0 / np.linalg.norm(u0) if np.linalg.norm(u0) > 1e-6 else np.array([0.0, 0.0, 1.0])

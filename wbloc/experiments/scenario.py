@@ -290,17 +290,20 @@ class BeliefConfig(Config):
     credible radius is this small; update_every: control ticks between updates
     of a belief variant's HEDAC target (and checks of the credible radius);
     standoff_m [m]: how far off the believed surface the probes after the first
-    touch go around the ball.
+    touch go around the ball; probe_radius_m [m]: the probes run while half the
+    belief lies this close to its mean; a belief more spread (a touch it takes
+    for an outlier) is explored by HEDAC again, its target the belief.
     """
 
     track: bool = False
     miss_probability: float = bounded(0.05, gt=0, lt=1)
-    point_std_m: float = bounded(0.003, gt=0, le=0.1)
+    point_std_m: float = bounded(0.0035, gt=0, le=0.1)
     outlier: float = bounded(0.12, gt=0, lt=1)
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
     update_every: int = bounded(5, ge=1, le=1000)
     standoff_m: float = bounded(0.04, ge=0.01, le=0.3)
+    probe_radius_m: float = bounded(0.05, gt=0, le=1.0)
 
 
 @dataclass(frozen=True)

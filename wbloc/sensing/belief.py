@@ -154,12 +154,22 @@ def carve_grid(weights, swept, first, cell, dims, far_x, far_y, far_z, rot, orig
     """Free space on a regular grid of cells (dims (3,) centres from ``first`` (3,), ``cell`` apart), weights
     flattened C-order: a cell is lowered when its centre is within ``limit`` less the distance from the
     centre to the cell's farthest corner (far_x[i], far_y[j], far_z[k] per axis), i.e. all of it. Each link
-    visits the cells inside its distance grid's world box only. ``swept`` (M,) says which cells were swept
-    before. Returns the weight removed."""
+    visits only the cells in its hulls' bounds (a box in the link's frame) grown by the largest distance
+    a lowered cell can have (limit less the nearest farthest corner) plus half a node of the distance grid
+    (a lookup reads the nearest node): the rows along z of that box's world bounds, each cut to the
+    stretch inside the box itself. ``swept`` (M,) says which cells were swept before. Returns the
+    weight removed."""
     removed = 0.0
     ny, nz = dims[1], dims[2]
+    nearest = math.sqrt(far_x.min() ** 2 + far_y.min() ** 2 + far_z.min() ** 2)
+    grow = min(limit, limit - nearest + 0.5 * spacing)
+    inset = max(0.0, reach - grow)
+    box_lo, box_hi = np.empty(3), np.empty(3)
     for link in range(rot.shape[0]):
-        lo, hi = _world_box(rot, origin, shape, lower, spacing, link, max(0.0, reach - limit))
+        lo, hi = _world_box(rot, origin, shape, lower, spacing, link, inset)
+        for d in range(3):
+            box_lo[d] = lower[link, d] + inset
+            box_hi[d] = lower[link, d] + (shape[link, d] - 1) * spacing - inset
         i0 = max(0, int(math.ceil((lo[0] - first[0]) / cell)))
         i1 = min(dims[0] - 1, int(math.floor((hi[0] - first[0]) / cell)))
         j0 = max(0, int(math.ceil((lo[1] - first[1]) / cell)))
@@ -168,7 +178,21 @@ def carve_grid(weights, swept, first, cell, dims, far_x, far_y, far_z, rot, orig
         k1 = min(nz - 1, int(math.floor((hi[2] - first[2]) / cell)))
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
-                for k in range(k0, k1 + 1):
+                # the row's cell centres in the link's frame: a + k b; keep the k inside the box (a hair wide)
+                ax, ay, az = _local(rot, origin, link, first[0] + i * cell, first[1] + j * cell, first[2])
+                t0, t1 = float(k0), float(k1)
+                for d in range(3):
+                    a_d = ax if d == 0 else ay if d == 1 else az
+                    b_d = rot[link, 2, d] * cell
+                    if abs(b_d) < 1e-12:
+                        if a_d < box_lo[d] - 1e-9 or a_d > box_hi[d] + 1e-9:
+                            t0, t1 = 1.0, 0.0
+                        continue
+                    u0, u1 = (box_lo[d] - a_d) / b_d, (box_hi[d] - a_d) / b_d
+                    t0, t1 = max(t0, min(u0, u1) - 1e-6), min(t1, max(u0, u1) + 1e-6)
+                if t0 > t1:
+                    continue
+                for k in range(int(math.ceil(t0)), int(math.floor(t1)) + 1):
                     m = (i * ny + j) * nz + k
                     if swept[m]:
                         continue
@@ -216,6 +240,32 @@ def spread_ball(index, weights, offsets, out):
             i, j, k = index[m, 0] + offsets[o, 0], index[m, 1] + offsets[o, 1], index[m, 2] + offsets[o, 2]
             if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
                 out[i, j, k] += w
+
+
+@_jit
+def spread_cells(weights, dims, first, offsets, out):
+    """:func:`spread_ball` of a block of cells (weights (M,), C order over ``dims`` (3,), cell (0, 0, 0) at
+    index ``first`` (3,) of ``out``, which holds zeros), gathered row by row: each cell of ``out`` adds its
+    sources in the order spread_ball does (offsets ascending), so the result is the same to the bit."""
+    nx, ny, nz = out.shape
+    dj, dk = dims[1], dims[2]
+    lo, hi = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
+    for a, n in enumerate((nx, ny, nz)):
+        lo[a] = max(0, first[a] + offsets[:, a].min())
+        hi[a] = min(n, first[a] + dims[a] + offsets[:, a].max())
+    row = np.empty(nz)
+    for i in range(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            row[:] = 0.0
+            for o in range(offsets.shape[0] - 1, -1, -1):  # the sources in ascending order
+                si, sj = i - first[0] - offsets[o, 0], j - first[1] - offsets[o, 1]
+                if si < 0 or si >= dims[0] or sj < 0 or sj >= dj:
+                    continue
+                shift = first[2] + offsets[o, 2]  # out's k of the source's k = 0
+                base = (si * dj + sj) * dk - shift
+                for k in range(max(0, shift), min(nz, shift + dk)):
+                    row[k] += weights[base + k]
+            out[i, j, :] = row
 
 
 def check_radius(radius: float, cell: float, reach: float = REACH_M, spacing: float = SPACING_M,
@@ -439,10 +489,14 @@ class Belief:
 
     def credible_radius(self, level: float = 0.95) -> float:
         """The radius about the mean that holds ``level`` of the belief [m] (grid cells count at their centre)."""
+        return self.credible_radii((level,))[0]
+
+    def credible_radii(self, levels: tuple[float, ...]) -> tuple[float, ...]:
+        """:meth:`credible_radius` at each of ``levels`` (one sort)."""
         distance = np.linalg.norm(self.points - self.mean, axis=1)
         order = np.argsort(distance)
-        reached = np.searchsorted(np.cumsum(self.weights[order]), level)
-        return float(distance[order[min(reached, len(order) - 1)]])
+        reached = np.searchsorted(np.cumsum(self.weights[order]), levels)
+        return tuple(float(distance[order[min(r, len(order) - 1)]]) for r in reached)
 
     def contains(self, centre: np.ndarray, level: float = 0.95) -> bool:
         """Whether ``centre`` lies in the ``level`` credible ball about the mean."""
@@ -452,11 +506,11 @@ class Belief:
         """The belief of where the ball's body is, on the HEDAC field's grid (unnormalised): the centre's
         belief binned into the field's cells, spread over the cells within the radius of each."""
         grid = self.grid
-        if self.particles:
-            index = np.floor((self.points - np.array(grid.lower)) / grid.cell).astype(np.int64)
-            index = np.clip(index, 0, np.array(grid.shape) - 1)
-        else:
-            index = np.stack(np.unravel_index(np.arange(len(self.points)), self._dims), axis=1) + self._first_index
         out = np.zeros(grid.shape)
+        if not self.particles:
+            spread_cells(self.weights, self._dims, self._first_index, self._ball, out)
+            return out
+        index = np.floor((self.points - np.array(grid.lower)) / grid.cell).astype(np.int64)
+        index = np.clip(index, 0, np.array(grid.shape) - 1)
         spread_ball(np.ascontiguousarray(index), self.weights, self._ball, out)
         return out

@@ -93,14 +93,33 @@ def _source_sum_serial(p, cov, inv_total, box, p_uniform):
     return _sum_in_order(partial)
 
 
+@_jit
 def support_box(p: np.ndarray) -> np.ndarray:
-    """[i0, i1, j0, j1, k0, k1): the smallest box of cells holding every cell where p > 0 (3-D p)."""
-    box = []
-    for axis in range(3):
-        others = tuple(a for a in range(3) if a != axis)
-        inside = np.flatnonzero(np.any(p > 0, axis=others))
-        box += [inside[0], inside[-1] + 1] if inside.size else [0, 0]
-    return np.array(box, dtype=np.int64)
+    """[i0, i1, j0, j1, k0, k1): the smallest box of cells holding every cell where p > 0 (3-D p); all 0
+    if there is none. One pass over the cells (a target that changes is read every few ticks)."""
+    nx, ny, nz = p.shape
+    box = np.array([nx, 0, ny, 0, nz, 0], dtype=np.int64)
+    for i in range(nx):
+        for j in range(ny):
+            row = p[i, j]
+            first = -1
+            for k in range(nz):
+                if row[k] > 0.0:
+                    first = k
+                    break
+            if first < 0:
+                continue
+            last = first
+            for k in range(nz - 1, first, -1):
+                if row[k] > 0.0:
+                    last = k
+                    break
+            box[0], box[1] = min(box[0], i), max(box[1], i + 1)
+            box[2], box[3] = min(box[2], j), max(box[3], j + 1)
+            box[4], box[5] = min(box[4], first), max(box[5], last + 1)
+    if box[1] == 0:
+        box[:] = 0
+    return box
 
 
 def uniform_value(p: np.ndarray, box: np.ndarray) -> float:
