@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from wbloc import Panda, load_scenario, run_trial
 from wbloc.experiments import SCENARIO_DIR, builders
-from wbloc.experiments.localization import PROBE_LEVEL, SPREAD_PROBES, BeliefTracker
+from wbloc.experiments.localization import PROBE_LEVEL, PROBE_PAST_M, SPREAD_PROBES, BeliefTracker
 from wbloc.experiments.scenario import BeliefConfig
 from wbloc.hedac import HeatField
 from wbloc.hedac.grid import Box, Grid
@@ -92,7 +92,8 @@ def test_compiled_carving_sweeps_exactly_the_cells_the_lookup_defines(model: Pan
     """The compiled carve visits each link's cells in its own frame's box only: the same cells are lowered
     as by looking every cell up on every link."""
     belief = _belief(model)
-    for q in _path(model, seed, 25)[::6]:
+    aligned = np.array([0.0, 0.5, 0.0, -1.5, 0.0, 2.0, 0.3])  # links whose frames have an axis along z
+    for q in [*_path(model, seed, 25)[::6], aligned]:
         expected = belief._cell_swept | _swept_by_lookup(belief, q)
         belief.carve(q)
         np.testing.assert_array_equal(belief._cell_swept, expected)
@@ -209,9 +210,10 @@ def test_a_fixed_ball_near_each_side_of_the_cube_is_localized(position) -> None:
 
 @pytest.mark.parametrize("consistent", [True, False], ids=["touch-on-a-ball", "outlier-touch"])
 def test_probes_around_a_concentrated_belief_then_hedac_explores_a_spread_one(model: Panda, consistent: bool) -> None:
-    """A touch on a ball inside the box concentrates the belief: probes go on around its mean. A touch no
-    ball in the box can explain (0.3 m beyond its face) leaves the belief spread: SPREAD_PROBES probes at
-    the centre that touch implies, then no probe, and HEDAC's target is the belief again."""
+    """A touch on a ball inside the box concentrates the belief: the probes aim at its mean. A touch no
+    ball in the box can explain (its centre 0.3 m above the box) leaves the belief spread: SPREAD_PROBES
+    probes aim at the centre the touch implies (brought into the box), then none, and HEDAC's target is
+    the belief again; the same touch once more is no new evidence and changes nothing."""
     belief = _belief(model)
     field = HeatField(GRID, np.ones(GRID.shape), alpha=1e-3, beta=1.0, sigma=0.013, dt=0.02)
     config = BeliefConfig()
@@ -219,13 +221,17 @@ def test_probes_around_a_concentrated_belief_then_hedac_explores_a_spread_one(mo
     q = _path(model, 3, 1)[0]
     centre = np.array([0.5, 0.0, 0.35]) if consistent else np.array([0.5, 0.0, 0.95])
     normal = np.array([0.0, 0.0, 1.0])
-    assert not tracker.on_touch(Touch(1.0, "panda_link7", 7, centre - RADIUS * normal, normal, True), q)
+    touch = Touch(1.0, "panda_link7", 7, centre - RADIUS * normal, normal, True)
+    assert not tracker.on_touch(touch, q)
     assert (belief.credible_radius(PROBE_LEVEL) <= config.probe_radius_m) == consistent
+    aim = belief.mean if consistent else np.clip(centre, belief.prior_box.lower, belief.prior_box.upper)
+    assert np.linalg.norm(tracker.probe.waypoints[-1] - aim) == pytest.approx(RADIUS - PROBE_PAST_M)
     for _ in range(SPREAD_PROBES):  # each probe given up (as on a detection of the floor): the next one
         assert tracker.command(q) is not None and not tracker.exploring
         tracker.on_other()
         tracker.after_tick(q, 1.0)
     assert tracker.exploring != consistent and (tracker.command(q) is None) != consistent
+    assert not tracker.on_touch(touch, q) and tracker.exploring != consistent
     before = field.target.copy()
     for _ in range(config.update_every):
         tracker.after_tick(q, 1.0)

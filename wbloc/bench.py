@@ -138,7 +138,7 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
         detector.after_step = timed_detector
         world = trial.search.world
         timed_physics = _Timed(world._step_simulation)
-        world._step_simulation = timed_physics
+        world._step_simulation = timed_physics  # World.step reads the bound method off the instance
         tracker = trial.tracker
         timed_belief = _Timed(tracker.after_tick) if tracker is not None else None
         if tracker is not None:

@@ -170,9 +170,10 @@ class BeliefTracker:
     the believed centre from the direction, PROBE_ANGLE_DEG from the last touch,
     that is farthest from all the directions tried. A belief too spread to probe
     around (less than PROBE_LEVEL of it within ``probe_radius_m`` of its mean: a
-    touch it takes for an outlier) is probed around the centre the last touch
-    alone implies, SPREAD_PROBES times; then HEDAC explores it, its target the
-    belief, until a new touch.
+    touch it takes for an outlier) is probed around the centre the last new
+    touch alone implies (kept in the prior box), SPREAD_PROBES times (a probe
+    given up counts); then HEDAC explores it, its target the belief, until a
+    new touch.
     """
 
     def __init__(self, belief: Belief, config: BeliefConfig, model: Panda, dt: float,
@@ -189,8 +190,8 @@ class BeliefTracker:
         self._tried: list[np.ndarray] = []  # surface directions (from the believed centre) probed or touched
         self._ticks = 0
         self._spread = False  # the belief is too spread to probe around its mean
-        self._spread_probes = 0  # probes around the last touch's centre since that touch
-        self._implied: np.ndarray | None = None  # the centre the last touch alone implies
+        self._spread_probes = 0  # probes planned while spread since the last new evidence (given up ones too)
+        self._implied = np.zeros(3)  # the centre the last new evidence alone implies (in the prior box)
         #: The belief's grid weights at a few moments before the first touch (time, weights), for figures.
         self.snapshots: list[tuple[float, np.ndarray]] = []
 
@@ -228,7 +229,7 @@ class BeliefTracker:
         """A touch on the ball; whether the search ends here."""
         if not self.belief.particles:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
-        self.belief.touch(touch.point, touch.normal)
+        new = self.belief.touch(touch.point, touch.normal)
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         if not self.localize:
             return True
@@ -237,13 +238,17 @@ class BeliefTracker:
             return True
         states = self.model.link_states(q, [touch.body], np.zeros((1, 3)))
         self._last = (touch.body, states.rotation[0].T @ (touch.point - states.origin[0]))
-        self._tried.append(touch.point - self.belief.mean)
-        self._implied, self._spread_probes = touch.point + self.belief.radius * touch.normal, 0
+        if new:  # a repeat of earlier evidence goes on with the probes under way
+            box = self.belief.prior_box
+            self._implied = np.clip(touch.point + self.belief.radius * touch.normal, box.lower, box.upper)
+            self._spread_probes = 0
+        self._tried.append(touch.point - (self._implied if self._spread else self.belief.mean))
         self._plan(q)
         return False
 
     def _gauge(self) -> bool:
-        """Whether the belief localizes the ball; else whether it is too spread to probe around its mean."""
+        """Whether the belief localizes the ball; if not, :attr:`_spread` records whether it is too spread
+        to probe around its mean."""
         localized, half = self.belief.credible_radii((0.95, PROBE_LEVEL))
         if localized <= self.config.tolerance_m:
             return True
@@ -259,12 +264,18 @@ class BeliefTracker:
     def localized(self) -> bool:
         return self.localized_s is not None
 
+    @property
+    def probe(self) -> Probe | None:
+        """The probe under way, if any."""
+        return self._probe
+
     def _plan(self, q: np.ndarray) -> None:
         """The next probe: from where the last touched point is, out and around the believed ball to the
         untried direction farthest from those tried, then in at the centre."""
         if self._last is None:
             return
-        self._spread_probes += self._spread
+        if self._spread:
+            self._spread_probes += 1
         if self.exploring:
             self._probe = None
             return

@@ -290,9 +290,10 @@ class BeliefConfig(Config):
     credible radius is this small; update_every: control ticks between updates
     of a belief variant's HEDAC target (and checks of the credible radius);
     standoff_m [m]: how far off the believed surface the probes after the first
-    touch go around the ball; probe_radius_m [m]: the probes run while half the
-    belief lies this close to its mean; a belief more spread (a touch it takes
-    for an outlier) is explored by HEDAC again, its target the belief.
+    touch go around the ball; probe_radius_m [m]: the probes go around the
+    belief's mean while half of it lies this close to the mean; a belief more
+    spread (a touch it takes for an outlier) is probed at the centre the touch
+    implies, a few times, then explored by HEDAC again, its target the belief.
     """
 
     track: bool = False

@@ -162,7 +162,7 @@ def carve_grid(weights, swept, first, cell, dims, far_x, far_y, far_z, rot, orig
     removed = 0.0
     ny, nz = dims[1], dims[2]
     nearest = math.sqrt(far_x.min() ** 2 + far_y.min() ** 2 + far_z.min() ** 2)
-    grow = min(limit, limit - nearest + 0.5 * spacing)
+    grow = limit - nearest + 0.5 * spacing
     inset = max(0.0, reach - grow)
     box_lo, box_hi = np.empty(3), np.empty(3)
     for link in range(rot.shape[0]):
@@ -246,7 +246,8 @@ def spread_ball(index, weights, offsets, out):
 def spread_cells(weights, dims, first, offsets, out):
     """:func:`spread_ball` of a block of cells (weights (M,), C order over ``dims`` (3,), cell (0, 0, 0) at
     index ``first`` (3,) of ``out``, which holds zeros), gathered row by row: each cell of ``out`` adds its
-    sources in the order spread_ball does (offsets ascending), so the result is the same to the bit."""
+    sources in the order spread_ball does, so the result is the same to the bit (``offsets`` distinct and
+    in ascending lexicographic order, as Belief's are)."""
     nx, ny, nz = out.shape
     dj, dk = dims[1], dims[2]
     lo, hi = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
