@@ -190,14 +190,8 @@ SIDES = [(0.29, 0.0, 0.35), (0.71, 0.0, 0.35), (0.5, -0.21, 0.35), (0.5, 0.21, 0
          (0.5, 0.0, 0.56)]
 
 
-#: Measured at 120 s: x- (near the base) 0.4 mm off, credible radius 5.6 mm after 253 touches that repeat
-#: one patch; y+ (at the reach's edge) 2.8 mm off, 6.0 mm after 9 touches: the truth inside, not yet 5 mm.
-SHORT_OF_5MM = pytest.mark.xfail(reason="credible radius 5.6-6.0 mm at the budget (measured)", strict=False)
-
-
-@pytest.mark.parametrize("position", [pytest.param(p, marks=[pytest.mark.slow] + ([SHORT_OF_5MM] if k in (0, 3) else []))
-                                      if k != 1 else p for k, p in enumerate(SIDES)],
-                         ids=["x-", "x+", "y-", "y+", "z-", "z+"])
+@pytest.mark.parametrize("position", [pytest.param(p, marks=pytest.mark.slow) if k != 1 else p
+                                      for k, p in enumerate(SIDES)], ids=["x-", "x+", "y-", "y+", "z-", "z+"])
 def test_a_fixed_ball_near_each_side_of_the_cube_is_localized(position) -> None:
     s = _fixed_ball(position)
     r = run_trial(s, "links5-7-belief", 0).to_dict()
