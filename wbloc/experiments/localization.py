@@ -242,7 +242,7 @@ class BeliefTracker:
             box = self.belief.prior_box
             self._implied = np.clip(touch.point + self.belief.radius * touch.normal, box.lower, box.upper)
             self._spread_probes = 0
-        self._tried.append(touch.point - (self._implied if self._spread else self.belief.mean))
+        self._tried.append(touch.point - self._aim)
         self._plan(q)
         return False
 
@@ -254,6 +254,11 @@ class BeliefTracker:
             return True
         self._spread = half > self.config.probe_radius_m
         return False
+
+    @property
+    def _aim(self) -> np.ndarray:
+        """The centre the probes go around: the belief's mean, or on a spread belief the last new touch's."""
+        return self._implied if self._spread else self.belief.mean
 
     @property
     def exploring(self) -> bool:
@@ -280,8 +285,7 @@ class BeliefTracker:
             self._probe = None
             return
         link, local = self._last
-        centre = self._implied if self._spread else self.belief.mean
-        radius = self.belief.radius
+        centre, radius = self._aim, self.belief.radius
         point = self.model.link_states(q, [link], local[None]).point[0]
         u0 = point - centre
         u0 = u0 / np.linalg.norm(u0) if np.linalg.norm(u0) > 1e-6 else np.array([0.0, 0.0, 1.0])

@@ -121,16 +121,25 @@ def _local(rot, origin, link, x, y, z):
 
 
 @_jit
-def _world_box(rot, origin, shape, lower, spacing, link, inset):
-    """The world axis-aligned box (lo (3,), hi (3,)) holding link ``link``'s distance grid less ``inset``
-    [m] on every side (the grid spans the hulls' bounds plus ``reach``: an inset of reach - limit leaves
-    every point within ``limit`` of the hulls)."""
+def _local_box(shape, lower, spacing, link, inset):
+    """The box (lo (3,), hi (3,)) in link ``link``'s frame of its distance grid less ``inset`` [m] on every
+    side (the grid spans the hulls' bounds plus ``reach``: an inset of reach - limit leaves every point
+    within ``limit`` of the hulls)."""
+    lo, hi = np.empty(3), np.empty(3)
+    for k in range(3):
+        lo[k] = lower[link, k] + inset
+        hi[k] = lower[link, k] + (shape[link, k] - 1) * spacing - inset
+    return lo, hi
+
+
+@_jit
+def _world_box(rot, origin, box_lo, box_hi, link):
+    """The world axis-aligned box (lo (3,), hi (3,)) holding the box [box_lo, box_hi] of link ``link``'s frame."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     c = np.empty(3)
     for corner in range(8):
         for k in range(3):
-            top = (corner >> k) & 1
-            c[k] = lower[link, k] + inset + top * ((shape[link, k] - 1) * spacing - 2.0 * inset)
+            c[k] = box_hi[k] if (corner >> k) & 1 else box_lo[k]
         for r in range(3):
             w = origin[link, r] + rot[link, r, 0] * c[0] + rot[link, r, 1] * c[1] + rot[link, r, 2] * c[2]
             lo[r], hi[r] = min(lo[r], w), max(hi[r], w)
@@ -164,12 +173,9 @@ def carve_grid(weights, swept, first, cell, dims, far_x, far_y, far_z, rot, orig
     nearest = math.sqrt(far_x.min() ** 2 + far_y.min() ** 2 + far_z.min() ** 2)
     grow = limit - nearest + 0.5 * spacing
     inset = max(0.0, reach - grow)
-    box_lo, box_hi = np.empty(3), np.empty(3)
     for link in range(rot.shape[0]):
-        lo, hi = _world_box(rot, origin, shape, lower, spacing, link, inset)
-        for d in range(3):
-            box_lo[d] = lower[link, d] + inset
-            box_hi[d] = lower[link, d] + (shape[link, d] - 1) * spacing - inset
+        box_lo, box_hi = _local_box(shape, lower, spacing, link, inset)
+        lo, hi = _world_box(rot, origin, box_lo, box_hi, link)
         i0 = max(0, int(math.ceil((lo[0] - first[0]) / cell)))
         i1 = min(dims[0] - 1, int(math.floor((hi[0] - first[0]) / cell)))
         j0 = max(0, int(math.ceil((lo[1] - first[1]) / cell)))
@@ -179,11 +185,10 @@ def carve_grid(weights, swept, first, cell, dims, far_x, far_y, far_z, rot, orig
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 # the row's cell centres in the link's frame: a + k b; keep the k inside the box (a hair wide)
-                ax, ay, az = _local(rot, origin, link, first[0] + i * cell, first[1] + j * cell, first[2])
+                a = _local(rot, origin, link, first[0] + i * cell, first[1] + j * cell, first[2])
                 t0, t1 = float(k0), float(k1)
                 for d in range(3):
-                    a_d = ax if d == 0 else ay if d == 1 else az
-                    b_d = rot[link, 2, d] * cell
+                    a_d, b_d = a[d], rot[link, 2, d] * cell
                     if abs(b_d) < 1e-12:
                         if a_d < box_lo[d] - 1e-9 or a_d > box_hi[d] + 1e-9:
                             t0, t1 = 1.0, 0.0
@@ -211,8 +216,8 @@ def carve_points(points, weights, swept, rot, origin, values, offset, shape, low
     removed = 0.0
     boxes = np.empty((rot.shape[0], 2, 3))
     for link in range(rot.shape[0]):
-        lo, hi = _world_box(rot, origin, shape, lower, spacing, link, max(0.0, reach - limit))
-        boxes[link, 0], boxes[link, 1] = lo, hi
+        box_lo, box_hi = _local_box(shape, lower, spacing, link, max(0.0, reach - limit))
+        boxes[link, 0], boxes[link, 1] = _world_box(rot, origin, box_lo, box_hi, link)
     for m in range(points.shape[0]):
         if swept[m]:
             continue
