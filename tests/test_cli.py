@@ -219,3 +219,55 @@ def test_a_bad_workers_variable_is_refused_in_one_line(capsys: pytest.CaptureFix
     fails_with(capsys, ["run", str(SCENARIO_DIR / "planar_x.toml"), "--out", str(tmp_path / "r")],
                "WBLOC_WORKERS", needle)
     assert not (tmp_path / "r").exists()
+
+
+def test_set_changes_the_scenario_a_run_stores_and_its_records(small_scenario, tmp_path, capsys) -> None:
+    """``--set KEY=VALUE`` is the scenario with that key: the run stores it in run.json, and its records are
+    those of a file that says so (here a footprint twice as wide)."""
+    path = small_scenario("planar_x", steps=6, trials=2)
+    base = ["run", str(path), "--variant", "active", "--quiet"]
+    assert main([*base, "--set", "field.sigma=0.02", "--set", "variants.active.agents=12", "--out",
+                 str(tmp_path / "set")]) == 0
+    stored = json.loads((tmp_path / "set" / "run.json").read_text())["scenario"]
+    assert stored["field"]["sigma"] == 0.02 and stored["variants"][0]["agents"] == 12
+    edited = small_scenario("planar_x", ("field", "sigma", "0.02"), steps=6, trials=2)
+    text = edited.read_text().replace('name = "active"\nactive_links = [3]\nagents = 50\n',
+                                      'name = "active"\nactive_links = [3]\nagents = 12\n')
+    assert "agents = 12" in text
+    edited.write_text(text)
+    assert main(["run", str(edited), "--variant", "active", "--quiet", "--out", str(tmp_path / "file")]) == 0
+    capsys.readouterr()
+    lines = [(tmp_path / d / "trials.jsonl").read_text() for d in ("set", "file")]
+    assert lines[0] == lines[1]
+
+
+@pytest.mark.parametrize("setting,needles", [
+    ("field.sigma", ("--set field.sigma", "KEY=VALUE")),
+    ("field.sigma=-1", ("--set field.sigma", "must be >=", "-1.0")),
+    ("field.sgima=0.1", ("--set field.sgima", "unknown key", "sigma")),
+    ("variants.nope.agents=3", ("--set variants.nope.agents", "unknown variant 'nope'")),
+    ("detector.thresholds=[1, 2]", ("--set detector.thresholds", "7")),
+    ("sensing.stiction=maybe", ("--set sensing.stiction", "true or false")),
+    ("a b=1", ("--set a b", "dotted key")),
+    ("run.seed=$(reboot)", ("--set run.seed", "not a TOML value")),
+])
+def test_a_bad_setting_exits_2_naming_it_and_writes_nothing(setting, needles, capsys, tmp_path) -> None:
+    fails_with(capsys, ["run", "--set", setting, "--out", str(tmp_path / "out")], *needles)
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monkeypatch) -> None:
+    """Without numba's cache the kernels are not cached (a fresh install); with it they are; a command run
+    without them says, in one line on stderr, that it compiles."""
+    import wbloc.hedac
+
+    probe = "from wbloc.hedac import kernels_cached; print(kernels_cached())"
+    fresh = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                           env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty")})
+    assert fresh.stdout.strip() == "False"
+    assert main(["check", "--set", "world.budget_s=1"]) == 0  # compiles or loads the kernels here
+    assert wbloc.hedac.kernels_cached() and "compiling" not in capsys.readouterr().err
+    monkeypatch.setattr(wbloc.hedac, "kernels_cached", lambda: False)
+    assert main(["check", "--set", "world.budget_s=1"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("wbloc: compiling the kernels")

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from wbloc.cache import CACHE_VARIABLE
 from wbloc.portable import distance, norm, solve_spd3
 
 def ulps_apart(a: float, b: float) -> int:
@@ -76,7 +77,7 @@ def test_records_do_not_depend_on_the_cpus_kernels() -> None:
     """The same trials in a process whose OpenBLAS kernels are an older CPU's and whose numpy SIMD loops stop at
     AVX2 (their exp and log differ from AVX-512's in the last bit) give the same records, to the bit, a belief
     variant's too (its particles are redrawn from weights: a last-bit difference would pick others)."""
-    env = {**os.environ, "OPENBLAS_CORETYPE": "Nehalem"}
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Nehalem", CACHE_VARIABLE: ""}  # its own distance grids
     if "X86_V4" in _numpy_simd_targets():
         env["NPY_DISABLE_CPU_FEATURES"] = "X86_V4"
     other = subprocess.run([sys.executable, str(Path(__file__).parent / "cpu_records.py")], env=env,
@@ -87,7 +88,7 @@ def test_records_do_not_depend_on_the_cpus_kernels() -> None:
 @pytest.mark.slow
 def test_records_do_not_depend_on_the_cpu_numba_compiles_for(tmp_path: Path) -> None:
     """The same trials compiled by numba for an AVX2 CPU (Haswell) instead of this one: the same records."""
-    env = {**os.environ, "NUMBA_CPU_NAME": "haswell", "NUMBA_CACHE_DIR": str(tmp_path)}
+    env = {**os.environ, "NUMBA_CPU_NAME": "haswell", "NUMBA_CACHE_DIR": str(tmp_path), CACHE_VARIABLE: ""}
     other = subprocess.run([sys.executable, str(Path(__file__).parent / "cpu_records.py")], env=env,
                            capture_output=True, text=True, timeout=1800, check=True)
     assert [json.loads(line) for line in other.stdout.splitlines()] == cpu_records.records()

@@ -147,8 +147,17 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
         timed_clearance = _Timed(clearance.guard) if clearance is not None else None
         if clearance is not None:
             clearance.guard = timed_clearance
-        motion = [_Timed(world._send)]
+        sends: list[tuple[int, np.ndarray]] = []  # (physics step, servo command): the floor replays them
+        send = world._send
+
+        def traced_send(q_dot: np.ndarray) -> None:
+            sends.append((world._steps, np.array(q_dot, dtype=float)))
+            send(q_dot)
+
+        motion = [_Timed(traced_send)]
         world._send = motion[0]
+        q0 = trial.search.q.copy()
+        steps0 = world._steps
         if world.generator is not None:
             motion += [_Timed(world.generator.advance), _Timed(world.generator.aim)]
             world.generator.advance, world.generator.aim = motion[1:]
@@ -174,7 +183,11 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
                 times.append(time.perf_counter() - t0)
             isolation_ms = round(statistics.median(times) * 1e3, 2)
     ticks = len(search.curve)
+    floor = physics_floor(s, q0, [(k - steps0, q_dot) for k, q_dot in sends if k >= steps0],
+                          world._steps - steps0)
     return {"robot_s": robot_seconds, "wall_s": round(wall, 3), "realtime_factor": round(robot_seconds / wall, 1),
+            "floor_us_per_tick": round(floor / ticks * 1e6, 1), "floor_realtime_factor": round(robot_seconds / floor, 1),
+            "ratio_to_floor": round(wall / floor, 2),
             "explorer_us_per_tick": round(timed_tick.seconds / ticks * 1e6, 1),
             "detector_us_per_tick": round(timed_detector.seconds / ticks * 1e6, 1),
             "rest_us_per_tick": round((wall - timed_tick.seconds - timed_detector.seconds) / ticks * 1e6, 1),
@@ -188,6 +201,29 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
             "agents": len(explorer.agents), "control_hz": round(1 / s.run.dt), "physics_hz": s.world.physics_hz}
 
 
+def physics_floor(s: Scenario, q0: np.ndarray, sends: list[tuple[int, np.ndarray]], steps: int) -> float:
+    """Wall time [s] of PyBullet alone along a trial's servo commands: the same world (floor, the Panda with
+    its dynamics and self-collision) from the same start, the same velocity commands before the same physics
+    steps, and nothing else (no sensing, control, detection or scoring): the floor a trial runs against."""
+    from wbloc.sim.world import World
+
+    world = World(s.world.physics_hz, False, s.robot.base, control_dt=s.run.dt, dynamics=s.robot.dynamics,
+                  self_collision=s.robot.self_collision)
+    try:
+        world.reset_arm(q0)
+        send, step = world._send, world._step_simulation
+        i, n = 0, len(sends)
+        start = time.perf_counter()
+        for k in range(steps):
+            while i < n and sends[i][0] == k:
+                send(sends[i][1])
+                i += 1
+            step()
+        return time.perf_counter() - start
+    finally:
+        world.close()
+
+
 def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
     """:func:`realtime_factor` with 1 and with ``threads`` numba threads, runs interleaved; medians."""
     threads = set_threads(threads)
@@ -199,7 +235,7 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
             done.append(realtime_factor(robot_seconds, BELIEF_VARIANT if n == BELIEF_VARIANT else "links5-7"))
     set_threads(1)
     median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
-    keys = ("realtime_factor", "explorer_us_per_tick", "detector_us_per_tick", "rest_us_per_tick",
+    keys = ("realtime_factor", "floor_us_per_tick", "floor_realtime_factor", "ratio_to_floor", "explorer_us_per_tick", "detector_us_per_tick", "rest_us_per_tick",
             "physics_us_per_tick", "belief_us_per_tick", "clearance_us_per_tick", "motion_us_per_tick",
             "meter_us_per_tick")
     return {**median[threads], "threads": threads, "repeats": repeats,
@@ -219,6 +255,9 @@ def main(args: argparse.Namespace) -> int:
               f"robot time, median of {r['repeats']} runs ({r['false_alarms']} false alarms):")
         print(f"{'':28}{'1 thread':>12}{f'{n} threads':>12}")
         print(f"  {'real-time factor':<26}{one['realtime_factor']:>11.1f}x{r['realtime_factor']:>11.1f}x")
+        print(f"  {'physics floor':<26}{one['floor_realtime_factor']:>11.1f}x{r['floor_realtime_factor']:>11.1f}x"
+              f"  (PyBullet alone along the same commands: {one['floor_us_per_tick']:.0f} us per tick)")
+        print(f"  {'trial / floor':<26}{one['ratio_to_floor']:>11.2f}x{r['ratio_to_floor']:>11.2f}x")
         print(f"  {'explorer per tick':<26}{one['explorer_us_per_tick']:>12.0f}{r['explorer_us_per_tick']:>12.0f}  us")
         print(f"  {'detector (observer)':<26}{one['detector_us_per_tick']:>12.0f}{r['detector_us_per_tick']:>12.0f}  us")
         print(f"  {'physics and the rest':<26}{one['rest_us_per_tick']:>12.0f}{r['rest_us_per_tick']:>12.0f}  us")

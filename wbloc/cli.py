@@ -15,10 +15,11 @@ import math
 import os
 import signal
 import sys
+import tomllib
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 from wbloc.errors import ExecutorError, InputError, ScenarioError, StorageError
 from wbloc.config import show_value
@@ -50,6 +51,7 @@ def _scenario_from_args(args: argparse.Namespace) -> tuple[Scenario, str]:
     --allow-policy-code.
     """
     scenario, text, _ = read_scenario(args.scenario, args.allow_policy_code)
+    scenario = with_settings(scenario, args.set)
     scenario = scenario.select(args.variant)  # an unknown one names --variant
     run = scenario.run
     for option, key in (("--trials", "trials"), ("--seed", "seed")):
@@ -73,6 +75,33 @@ def _scenario_from_args(args: argparse.Namespace) -> tuple[Scenario, str]:
     if args.gui:
         scenario = replace(scenario, world=replace(scenario.world, gui=True))
     return scenario, text
+
+
+def setting(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--set``: a dotted key and a TOML value (``0.5``, ``false``, ``[1, 2]``, ``"franka"``;
+    a bare word is a string)."""
+    key, sep, value = text.partition("=")
+    key, value = key.strip(), value.strip()
+    if not sep or not key or not value:
+        raise ScenarioError("expected KEY=VALUE (KEY a dotted key such as sensing.stiction)", f"--set {text}")
+    try:
+        return key, tomllib.loads(f"value = {value}")["value"]
+    except tomllib.TOMLDecodeError:
+        if not all(ch.isalnum() or ch in "-_." for ch in value):
+            raise ScenarioError(f"not a TOML value: {show_value(value)}", f"--set {key}") from None
+        return key, value
+
+
+def with_settings(scenario: Scenario, settings: list[str] | None) -> Scenario:
+    """The scenario with the command line's ``--set KEY=VALUE`` applied in order (ScenarioError names the
+    option and the key)."""
+    for text in settings or ():
+        key, value = setting(text)
+        try:
+            scenario = scenario.with_values({key: value})
+        except ScenarioError as exc:
+            raise ScenarioError(exc.detail if exc.field == key else str(exc), f"--set {key}") from None
+    return scenario
 
 
 def _in_range(value: float, low: float, high: float, option: str) -> None:
@@ -137,10 +166,20 @@ def _interruptible() -> Iterator[list[int]]:
             signal.signal(s, handler)
 
 
+def _say_if_compiling() -> None:
+    """One line on stderr when the compiled kernels are not cached yet (the first run after installing)."""
+    from wbloc.hedac import kernels_cached
+
+    if not kernels_cached():
+        print("wbloc: compiling the kernels, once after installing (about a minute on 2 cores; they are cached "
+              "for later runs)", file=sys.stderr, flush=True)
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from wbloc.experiments.trial import rehearse
 
-    s = read_scenario(args.scenario, args.allow_policy_code).scenario
+    s = with_settings(read_scenario(args.scenario, args.allow_policy_code).scenario, args.set)
+    _say_if_compiling()
     left_out = rehearse(s)
     try:
         s.refuse_policy_code(POLICY_CODE_FLAG)
@@ -183,6 +222,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.world.gui and (args.workers > 1 or args.executor != "process"):
         raise ScenarioError("watch one trial at a time (no --workers, no --executor dask)", "--gui / world.gui")
     out = Path(args.out) if args.out else Path("runs") / scenario.name
+    _say_if_compiling()
     with _interruptible() as received:
         try:
             rehearse(scenario)
@@ -237,6 +277,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         point.scenario.refuse_policy_code(POLICY_CODE_FLAG)
         sweep.check_pairs(point.scenario, pairs, steps)
     out = Path(args.out)
+    _say_if_compiling()
     with _interruptible() as received:
         try:
             for point in points:
@@ -323,6 +364,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             raise ScenarioError(f"{out.path} exists and is not empty (give a new directory)", "--out")
     except OSError as exc:
         raise ScenarioError(f"cannot use {show_value(str(out.path))} ({exc.strerror})", "--out") from None
+    _say_if_compiling()
     bar = tqdm(total=args.runs + args.held_out, unit="run", disable=args.quiet, dynamic_ncols=True)
     with make_executor("process", args.workers) as pool:
         result, traces = calibrate(scenario, variant, args.runs, args.held_out, args.seconds, args.rate,
@@ -364,7 +406,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _in_range(args.threads, 1, MAX_THREADS, "--threads")
     if args.realtime is not None:
         _in_range(args.realtime, 0.02, MAX_BENCH_SECONDS, "--realtime")
+    _say_if_compiling()
     return bench.main(args)
+
+
+def _settings(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="set a scenario's dotted key to a TOML value, e.g. sensing.stiction=false or "
+                             "variants.ee.agents=2 (repeatable; kept in the run directory's run.json)")
 
 
 def _allow_policy_code(parser: argparse.ArgumentParser) -> None:
@@ -392,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="root seed of the trials (default: the scenario's [run] seed; the "
                                               "built-in one's: %s)" % defaults.run.seed)
     run.add_argument("--variant", action="append", metavar="NAME", help="run only this variant (repeatable)")
+    _settings(run)
     run.add_argument("--policy", metavar="MODULE:FACTORY",
                      help="drive the (selected) variants with this policy: package.module:factory or "
                           "file.py:factory")
@@ -424,6 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "scenario's [run] trials)")
     sweep.add_argument("--seed", type=int, help="root seed of the trials (default: the scenario's [run] seed)")
     sweep.add_argument("--variant", action="append", metavar="NAME", help="run only this variant (repeatable)")
+    _settings(sweep)
     sweep.add_argument("--workers", type=int, help=workers_help + ")")
     sweep.add_argument("--threads", type=int, default=1, help="numba threads per worker (default 1)")
     sweep.add_argument("--executor", choices=["process", "dask"], default="process",
@@ -439,6 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a scenario file without running it")
     check.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
                        help="scenario TOML file (default: the built-in localization experiment)")
+    _settings(check)
     _allow_policy_code(check)
     check.set_defaults(func=cmd_check)
 

@@ -14,7 +14,6 @@ ends included) or ``KEY=V1,V2,...``. Every point is validated before anything is
 
 from __future__ import annotations
 
-import copy
 import csv
 import io
 import itertools
@@ -32,7 +31,7 @@ from wbloc.batch.rundir import RunDir
 from wbloc.batch.runner import run_batch
 from wbloc.batch.summaries import paired_at
 from wbloc.errors import RunDirError, ScenarioError
-from wbloc.experiments.scenario import Scenario, load_scenario
+from wbloc.experiments.scenario import Scenario
 
 SWEEP, POINTS, VERSION = "sweep.json", "points", 1
 #: Most grid points a sweep may have.
@@ -92,29 +91,6 @@ def parse_param(text: str) -> Param:
     return Param(key, values)
 
 
-def _set(table: dict[str, Any], key: str, value: Any) -> None:
-    """Set dotted ``key`` in a scenario's plain data (``variants.<name>.<key>`` addresses one variant)."""
-    parts = key.split(".")
-    if parts[0] == "variants":
-        if len(parts) != 3:
-            raise ScenarioError("a variant's key is variants.<name>.<key>")
-        match = [v for v in table["variants"] if v["name"] == parts[1]]
-        if not match:
-            names = ", ".join(v["name"] for v in table["variants"])
-            raise ScenarioError(f"unknown variant {parts[1]!r} (scenario has: {names})")
-        match[0][parts[2]] = value
-        return
-    node = table
-    for part in parts[:-1]:
-        child = node.get(part)
-        if child is None:
-            child = node[part] = {}
-        if not isinstance(child, dict):
-            raise ScenarioError(f"{part!r} is not a table")
-        node = child
-    node[parts[-1]] = value
-
-
 def _point_name(index: int, params: list[Param], values: tuple[Any, ...]) -> str:
     keys = "_".join(f"{p.key.split('.')[-1]}={v:g}" if isinstance(v, float) else f"{p.key.split('.')[-1]}={v}"
                     for p, v in zip(params, values))
@@ -131,17 +107,10 @@ def grid_points(scenario: Scenario, params: list[Param]) -> list[Point]:
     combos = list(itertools.product(*(p.values for p in params)))
     if len(combos) > MAX_POINTS:
         raise ScenarioError(f"{len(combos)} grid points is more than {MAX_POINTS}", "--param")
-    base = scenario.to_dict()
     points = []
     for index, values in enumerate(combos):
-        table = copy.deepcopy(base)
-        for p, v in zip(params, values):
-            try:
-                _set(table, p.key, v)
-            except ScenarioError as exc:
-                raise ScenarioError(str(exc), f"--param {p.key}") from None
         try:
-            point = load_scenario(table, base_dir=scenario.base_dir, allow_policy_code=scenario.allow_policy_code)
+            point = scenario.with_values({p.key: v for p, v in zip(params, values)})
         except ScenarioError as exc:
             shown = ", ".join(f"{p.key}={v}" for p, v in zip(params, values))
             raise ScenarioError(f"{exc} (at {shown})", "--param") from None

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from wbloc.cache import cached_arrays, digest
 from wbloc.errors import InfeasibleSetup
 from wbloc.experiments.scenario import PlanarRobotConfig, RobotConfig, Scenario, Variant, load_policy_factory
 from wbloc.experiments.seeds import Stream, trial_seed, trial_stream
@@ -27,6 +28,7 @@ from wbloc.hedac.grid import Box
 from wbloc.hedac.smc import SmcExplorer
 from wbloc.portable import matmul
 from wbloc.robots import JointLimits, Panda, PlanarArm, Robot, sample_surfaces
+from wbloc.robots.panda import N_LINKS
 from wbloc.sensing import ContactIsolator, SceneKnowledge, SurfacePoints, surface_points
 from wbloc.sensing.belief import LinkDistances
 from wbloc.sensing.belief import link_distances as compute_link_distances
@@ -160,9 +162,20 @@ _DISTANCES: list[LinkDistances] = []
 
 
 def link_distances(model: Panda) -> LinkDistances:
-    """The signed distances to the Panda's links its belief uses (cached per process: the geometry is fixed)."""
+    """The signed distances to the Panda's links its belief and its clearance use (seconds to compute: cached
+    per process and on disk, :mod:`wbloc.cache`, keyed by the links' hulls and the code that computes them)."""
     if not _DISTANCES:
-        _DISTANCES.append(compute_link_distances(model))
+        hulls = [h.vertices for link in range(1, N_LINKS + 1) for h in model.hulls(link)]
+        key = digest(hulls, [compute_link_distances, surface_points, matmul, Panda], ("numpy", "scipy", "trimesh"))
+
+        def build() -> dict[str, np.ndarray]:
+            d = compute_link_distances(model)
+            return {"values": d.values, "offset": d.offset, "shape": d.shape, "lower": d.lower,
+                    "spacing": np.array(d.spacing), "reach": np.array(d.reach)}
+
+        a = cached_arrays("link-distances", key, build)
+        _DISTANCES.append(LinkDistances(a["values"], a["offset"], a["shape"], a["lower"], float(a["spacing"]),
+                                        float(a["reach"])))
     return _DISTANCES[0]
 
 

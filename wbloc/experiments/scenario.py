@@ -722,6 +722,17 @@ class Scenario(Config):
                             f"{policy_code(v.policy, self.base_dir)} (by importing it){others}: the code a "
                             f"scenario names runs only with {opt_in}", f"variants[{i}].policy")
 
+    def with_values(self, values: dict[str, Any]) -> Scenario:
+        """The same scenario with dotted keys set (``sensing.stiction``, ``variants.<name>.<key>`` for one
+        variant), validated again; a ScenarioError names the key."""
+        table = self.to_dict()
+        for key, value in values.items():
+            try:
+                set_dotted(table, key, value)
+            except ScenarioError as exc:
+                raise ScenarioError(exc.detail, key) from None
+        return scenario_from_table(table, self.name, self.base_dir, self.allow_policy_code)
+
     def driven_by(self, policy: str) -> Scenario:
         """The same scenario with its variants driven by a user's ``policy`` (``module:factory``), each named
         by what drives it: ``<policy's name>-<variant>``. The baselines (variants of the ``random`` and
@@ -765,6 +776,31 @@ class Scenario(Config):
 
 _KEY_PART = r"""(?:(?<![A-Za-z0-9_-])[A-Za-z0-9_-]++|"(?:[^"\\\n]|\\.)*+"|'[^'\n]*+')"""
 _LONG_KEY = re.compile(rf"(?:{_KEY_PART}[ \t]*+\.[ \t]*+){{{MAX_KEY_PARTS},}}{_KEY_PART}")
+
+
+def set_dotted(table: dict[str, Any], key: str, value: Any) -> None:
+    """Set dotted ``key`` in a scenario's plain data (``variants.<name>.<key>`` addresses one variant)."""
+    parts = key.split(".")
+    if not all(part.isidentifier() or "-" in part for part in parts):
+        raise ScenarioError("expected a dotted key such as field.sigma or variants.<name>.<key>")
+    if parts[0] == "variants":
+        if len(parts) != 3:
+            raise ScenarioError("a variant's key is variants.<name>.<key>")
+        match = [v for v in table["variants"] if v["name"] == parts[1]]
+        if not match:
+            names = ", ".join(v["name"] for v in table["variants"])
+            raise ScenarioError(f"unknown variant {parts[1]!r} (scenario has: {names})")
+        match[0][parts[2]] = value
+        return
+    node = table
+    for part in parts[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise ScenarioError(f"{part!r} is not a table")
+        node = child
+    node[parts[-1]] = value
 
 
 class ScenarioFile(NamedTuple):

@@ -9,6 +9,7 @@ Threads: the compiled kernels use as many numba threads as :func:`set_threads`
 last asked for (numba's default until then); results do not depend on it.
 """
 
+from wbloc.hedac._fast.field import kernels_cached
 from wbloc.hedac._fast.threads import get_threads, set_threads
 from wbloc.hedac.agents import Agents, Body
 from wbloc.hedac.baselines import RandomExplorer
@@ -19,4 +20,5 @@ from wbloc.hedac.policy import ControlGains, Policy, PolicyContext, PolicyFactor
 from wbloc.hedac.smc import SmcExplorer
 
 __all__ = ["Agents", "Body", "Box", "ControlGains", "Explorer", "Grid", "HeatField", "Policy", "PolicyContext",
-           "PolicyFactory", "RandomExplorer", "SmcExplorer", "Tick", "get_threads", "set_threads"]
+           "PolicyFactory", "RandomExplorer", "SmcExplorer", "Tick", "get_threads", "kernels_cached",
+           "set_threads"]

@@ -10,6 +10,8 @@ the footprint or the gradient. Results do not depend on the number of threads.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numba
 import numpy as np
 
@@ -349,3 +351,12 @@ class FastField:
     def fill_source(self, cov_integral: float) -> None:
         """The source array = max(e, 0)^2 of the current coverage (unnormalised), for inspection."""
         _source(self.target, self.coverage, 1.0 / cov_integral if cov_integral > 0 else 0.0, self.source)
+
+
+def kernels_cached() -> bool:
+    """Whether the heat field's compiled kernels are in numba's disk cache; if not, the first field step of
+    the process compiles them (and the rest of the trial's kernels), tens of seconds."""
+    try:
+        return Path(_cover_while_diffusing._cache._cache_file._index_path).is_file()
+    except AttributeError:  # another numba's internals: nothing to say
+        return True

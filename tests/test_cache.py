@@ -1,0 +1,86 @@
+"""The disk cache of derived arrays: a hit is bit for bit what was computed, any change of input is a miss,
+and a cache that cannot be used costs nothing but the computation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wbloc import cache
+from wbloc.cache import cached_arrays, digest
+
+
+def _counting() -> tuple[list[int], object]:
+    calls: list[int] = []
+
+    def build() -> dict[str, np.ndarray]:
+        calls.append(1)
+        rng = np.random.default_rng(7)
+        return {"a": rng.normal(size=(50, 3)), "n": np.arange(5, dtype=np.int64), "s": np.array(0.005)}
+
+    return calls, build
+
+
+def test_a_hit_is_the_computed_arrays_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path / "c"))
+    calls, build = _counting()
+    first = cached_arrays("t", "k" * 64, build)
+    again = cached_arrays("t", "k" * 64, build)
+    assert len(calls) == 1
+    for name, value in first.items():
+        assert again[name].dtype == value.dtype and again[name].tobytes() == value.tobytes()
+    assert [p.name for p in (tmp_path / "c").iterdir()] == [f"t-{'k' * 32}.npz"]
+
+
+def test_a_damaged_entry_is_computed_again_and_replaced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path))
+    calls, build = _counting()
+    cached_arrays("t", "d" * 64, build)
+    entry = next(tmp_path.iterdir())
+    entry.write_bytes(entry.read_bytes()[:100])
+    assert np.array_equal(cached_arrays("t", "d" * 64, build)["n"], np.arange(5))
+    assert len(calls) == 2
+    cached_arrays("t", "d" * 64, build)
+    assert len(calls) == 2
+
+
+def test_an_unusable_or_disabled_cache_only_computes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    calls, build = _counting()
+    for setting in (str(blocker / "below"), ""):
+        monkeypatch.setenv(cache.CACHE_VARIABLE, setting)
+        assert cached_arrays("t", "u" * 64, build)["a"].shape == (50, 3)
+    assert len(calls) == 2 and blocker.read_text() == "not a directory"
+    assert list(tmp_path.iterdir()) == [blocker]
+
+
+def test_the_key_changes_with_every_input() -> None:
+    x = np.zeros(4)
+    base = digest([x, 0.005], [digest], ("numpy",))
+    assert base == digest([x.copy(), 0.005], [digest], ("numpy",))
+    others = [digest([x + 1e-300, 0.005], [digest], ("numpy",)), digest([x, 0.0050001], [digest], ("numpy",)),
+              digest([x.astype(np.float32), 0.005], [digest], ("numpy",)), digest([x, 0.005], [digest], ("scipy",)),
+              digest([x, 0.005], [cached_arrays, np.zeros], ("numpy",))]
+    assert len({base, *others}) == 6
+
+
+def test_the_robots_distance_grids_from_the_cache_are_the_computed_ones(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from wbloc.experiments import builders
+    from wbloc.robots import Panda
+    from wbloc.sensing.belief import link_distances
+
+    monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path))
+    monkeypatch.setattr(builders, "_DISTANCES", [])
+    model = Panda()
+    stored = builders.link_distances(model)
+    monkeypatch.setattr(builders, "_DISTANCES", [])
+    loaded = builders.link_distances(model)
+    computed = link_distances(model)
+    assert len(list(tmp_path.iterdir())) == 1
+    for a, b in zip(loaded, computed):
+        assert (a.tobytes() == b.tobytes()) if isinstance(a, np.ndarray) else (a == b and type(a) is type(b))
+    assert all(np.array_equal(a, b) for a, b in zip(stored[:4], loaded[:4]))
