@@ -225,7 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     _say_if_compiling()
     with _interruptible() as received:
         try:
-            rehearse(scenario)
+            rehearse(scenario, threads=args.threads)
             records, failed = run_batch(scenario, out, workers=args.workers, resume=args.resume,
                                         progress=not args.quiet, threads=args.threads, executor=args.executor,
                                         scheduler=args.scheduler, scenario_text=text,
@@ -281,7 +281,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with _interruptible() as received:
         try:
             for point in points:
-                rehearse(point.scenario)
+                rehearse(point.scenario, threads=args.threads)
             sweep.claim(out, scenario, params, args.resume)
             failed = sweep.run_points(out, points, workers=args.workers, threads=args.threads,
                                       executor=args.executor, scheduler=args.scheduler, progress=not args.quiet,

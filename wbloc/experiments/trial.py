@@ -14,6 +14,7 @@ from wbloc.errors import InfeasibleSetup, ScenarioError
 from wbloc.experiments.coverage import run_coverage_trial
 from wbloc.experiments.records import FailedTrial, Record
 from wbloc.experiments.scenario import Scenario
+from wbloc.hedac import set_threads
 
 #: Control ticks of trial 0 that :func:`rehearse` runs per variant.
 REHEARSAL_TICKS = 2
@@ -44,10 +45,12 @@ def run_trial_safely(scenario: Scenario, variant: str, trial: int, snapshot: boo
                            traceback=traceback.format_exc(limit=5))
 
 
-def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS) -> tuple[str, ...]:
-    """Set up trial 0 of every variant and run its first ``ticks`` ticks, headless; raise a
-    :class:`ScenarioError` naming the field if that fails. Returns the variants left out: those
-    whose policy is code the scenario may not import (:meth:`Scenario.code_variants`; nothing imported).
+def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1) -> tuple[str, ...]:
+    """Set up trial 0 of every variant and run its first ``ticks`` ticks, headless, on ``threads`` numba
+    threads (those of the trials to come: so it compiles, once, the kernels their workers load from numba's
+    cache, and no others); raise a :class:`ScenarioError` naming the field if that fails. Returns the variants
+    left out: those whose policy is code the scenario may not import (:meth:`Scenario.code_variants`; nothing
+    imported).
 
     What ``wbloc check`` and ``wbloc run`` do before any trial: a scenario whose
     trials cannot start (no valid start configuration, a ball in the way of
@@ -61,6 +64,7 @@ def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS) -> tuple[str, ...
     short = replace(scenario, run=replace(run, steps=min(ticks, run.steps)),
                     world=replace(world, budget_s=min(ticks * run.dt, world.budget_s), gui=False))
     left_out = scenario.code_variants()
+    set_threads(threads)
     for i, v in enumerate(scenario.variants):
         if v.name in left_out:
             continue
