@@ -326,6 +326,9 @@ def bench_table(results: Path) -> str:
             f"| end-effector, one agent, steps/s | {one['ee_steps_per_s']:.0f} | {b['ee_steps_per_s']:.0f} |",
             f"| numpy reference (whole body), steps/s | {b['reference_wholebody_steps_per_s']:.1f} | |",
             f"| fast / reference | {one['speedup_vs_reference']}x | {b['speedup_vs_reference']}x |",
+            *(f"| {label}: the field's memory floor, steps/s (MB a step at GB/s) | {f['floor_steps_per_s']:.0f} "
+              f"({f['bytes_per_step'] / 1e6:.2f} at {f['bandwidth_gb_s']:g}); the step runs at 1/{f['ratio']:.1f} "
+              f"of it | |" for label, f in (("whole body", b["floor"]["wholebody"]), ("end-effector", b["floor"]["ee"]))),
             f"| SMC whole body / ee, steps/s | {one['smc_wholebody_steps_per_s']:.0f} / "
             f"{one['smc_ee_steps_per_s']:.0f} | {b['smc_wholebody_steps_per_s']:.0f} / {b['smc_ee_steps_per_s']:.0f} |",
             f"| localization trial (links5-7), real-time factor | {one_r['realtime_factor']:.1f}x "
@@ -335,6 +338,10 @@ def bench_table(results: Path) -> str:
             f"/ {r['detector_us_per_tick']:.0f} / {r['rest_us_per_tick']:.0f} |",
             f"| of the rest: PyBullet's steps, us | {one_r['physics_us_per_tick']:.0f} "
             f"| {r['physics_us_per_tick']:.0f} |",
+            f"| physics floor (PyBullet alone along the same commands): real-time factor, us per tick "
+            f"| {one_r['floor_realtime_factor']:.0f}x, {one_r['floor_us_per_tick']:.0f} "
+            f"| {r['floor_realtime_factor']:.0f}x, {r['floor_us_per_tick']:.0f} |",
+            f"| the trial's time over the floor's | {one_r['ratio_to_floor']:.2f}x | {r['ratio_to_floor']:.2f}x |",
             f"| {r['belief_single_thread'].get('variant', 'links5-7-belief')}, real-time factor "
             f"| {r['belief_single_thread']['realtime_factor']:.1f}x | |"]
     return "\n".join(rows) + "\n\n" + _source(results, "bench", "bench-realtime")

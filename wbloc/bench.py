@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import resource
 import statistics
 import time
@@ -50,6 +51,46 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
     return statistics.median(rates), np.array(q_dots)
 
 
+def field_bytes_per_step(explorer: object) -> int:
+    """The bytes the heat field's compiled tick moves (one thread, explicit solver): each agent's footprint box
+    read and written (16 B a cell), the source's integral reading the coverage (and a non-uniform target) over
+    the target's support box, then per substep u read and written over the grid and the coverage (and the
+    target) read over the box. Everything else a step does (kinematics, sampling, the consensus) is
+    arithmetic on the agents and not counted."""
+    fast = explorer.field._fast
+    b = fast.support
+    box = max(0, int(b[1] - b[0])) * max(0, int(b[3] - b[2])) * max(0, int(b[5] - b[4]))
+    per_box_cell = 8 * (1 if fast.p_uniform > 0 else 2)
+    footprint = (2 * int(fast.reach) + 1) ** (3 if fast.coverage.shape[2] > 1 else 2)
+    agents = len(explorer.agents)
+    return 16 * agents * footprint + per_box_cell * box + fast.n_sub * (16 * fast.u.size + per_box_cell * box)
+
+
+def stream_bandwidth(cells: int, repeats: int = 200) -> float:
+    """Bytes per second of numpy's a + b into c (two reads, one write) over arrays of ``cells`` doubles,
+    the field's working set: the rate its memory traffic could reach on this machine, caches included."""
+    a, b, c = np.ones(cells), np.ones(cells), np.empty(cells)
+    np.add(a, b, out=c)
+    best = math.inf
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            np.add(a, b, out=c)
+        best = min(best, (time.perf_counter() - start) / repeats)
+    return 24 * cells / best
+
+
+def kernel_floor(scenario: Scenario, variant: str) -> dict:
+    """The field's memory floor of a variant's step: bytes per step over the bandwidth measured here, as
+    steps/s (the step cannot beat it; the agents' arithmetic is on top of it)."""
+    robot = make_robot(scenario.robot)
+    explorer = make_policy(scenario, robot, variant)
+    nbytes = field_bytes_per_step(explorer)
+    bandwidth = stream_bandwidth(explorer.field._fast.u.size)
+    return {"bytes_per_step": nbytes, "bandwidth_gb_s": round(bandwidth / 1e9, 1),
+            "floor_steps_per_s": round(bandwidth / nbytes, 1)}
+
+
 def measure(steps: int, repeats: int, threads: int) -> dict:
     """Fast-path rates with 1 and with ``threads`` numba threads, and the reference, in one run."""
     cube = load_scenario(SCENARIO_DIR / "cube_kinematic.toml")
@@ -65,6 +106,7 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
                     "smc_wholebody": _rate(fast, "smc-links5-7", steps, repeats)[0],
                     "smc_ee": _rate(fast, "smc-ee", steps, repeats)[0]}
     set_threads(1)
+    floors = {v: kernel_floor(fast, v) for v in ("links5-7", "ee")}
     ref_steps = min(steps, max(10, steps // 10))
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
     best = rates[threads]
@@ -85,6 +127,9 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
                           "planar_active_steps_per_s": round(rates[1]["planar"], 1),
                           "smc_wholebody_steps_per_s": round(rates[1]["smc_wholebody"], 1),
                           "smc_ee_steps_per_s": round(rates[1]["smc_ee"], 1)},
+        "floor": {"wholebody": {**floors["links5-7"], "ratio": round(floors["links5-7"]["floor_steps_per_s"]
+                                                                    / rates[1]["wholebody"][0], 2)},
+                  "ee": {**floors["ee"], "ratio": round(floors["ee"]["floor_steps_per_s"] / rates[1]["ee"], 2)}},
         "max_abs_q_dot_difference": diff,
         "agents": cube.variant("links5-7").agents,
         "grid": list(cube.grid.shape),
@@ -295,6 +340,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"  {'whole body (reference)':<26}{r['reference_wholebody_steps_per_s']:>12.1f}{'':>12}  steps/s"
           f"  -> fast is {one['speedup_vs_reference']}x (1 thread, as the reference), "
           f"{r['speedup_vs_reference']}x ({n} threads)")
+    for name, label in (("wholebody", "whole body"), ("ee", "ee, one agent")):
+        f = r["floor"][name]
+        print(f"  {label + ' field floor':<26}{f['floor_steps_per_s']:>12.1f}{'':>12}  steps/s  "
+              f"({f['bytes_per_step'] / 1e6:.2f} MB a step at {f['bandwidth_gb_s']} GB/s; the step runs at "
+              f"1/{f['ratio']:.1f} of it, 1 thread)")
     verdict = "agree" if agree else f"DISAGREE (more than {AGREEMENT:g})"
     print(f"fast and reference q_dot {verdict}: largest difference {r['max_abs_q_dot_difference']:.2e} rad/s; "
           f"peak RSS {r['peak_rss_mb']} MB")
