@@ -23,11 +23,14 @@ def _counting() -> tuple[list[int], object]:
     return calls, build
 
 
+NAMES = ("a", "n", "s")
+
+
 def test_a_hit_is_the_computed_arrays_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path / "c"))
     calls, build = _counting()
-    first = cached_arrays("t", "k" * 64, build)
-    again = cached_arrays("t", "k" * 64, build)
+    first = cached_arrays("t", "k" * 64, build, NAMES)
+    again = cached_arrays("t", "k" * 64, build, NAMES)
     assert len(calls) == 1
     for name, value in first.items():
         assert again[name].dtype == value.dtype and again[name].tobytes() == value.tobytes()
@@ -37,12 +40,12 @@ def test_a_hit_is_the_computed_arrays_bit_for_bit(tmp_path: Path, monkeypatch: p
 def test_a_damaged_entry_is_computed_again_and_replaced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path))
     calls, build = _counting()
-    cached_arrays("t", "d" * 64, build)
+    cached_arrays("t", "d" * 64, build, NAMES)
     entry = next(tmp_path.iterdir())
     entry.write_bytes(entry.read_bytes()[:100])
-    assert np.array_equal(cached_arrays("t", "d" * 64, build)["n"], np.arange(5))
+    assert np.array_equal(cached_arrays("t", "d" * 64, build, NAMES)["n"], np.arange(5))
     assert len(calls) == 2
-    cached_arrays("t", "d" * 64, build)
+    cached_arrays("t", "d" * 64, build, NAMES)
     assert len(calls) == 2
 
 
@@ -52,9 +55,20 @@ def test_an_unusable_or_disabled_cache_only_computes(tmp_path: Path, monkeypatch
     calls, build = _counting()
     for setting in (str(blocker / "below"), ""):
         monkeypatch.setenv(cache.CACHE_VARIABLE, setting)
-        assert cached_arrays("t", "u" * 64, build)["a"].shape == (50, 3)
+        assert cached_arrays("t", "u" * 64, build, NAMES)["a"].shape == (50, 3)
     assert len(calls) == 2 and blocker.read_text() == "not a directory"
     assert list(tmp_path.iterdir()) == [blocker]
+
+
+def test_an_entry_without_the_arrays_asked_for_or_without_a_key_is_computed(tmp_path: Path,
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(cache.CACHE_VARIABLE, str(tmp_path))
+    calls, build = _counting()
+    cached_arrays("t", "m" * 64, build, NAMES)
+    assert set(cached_arrays("t", "m" * 64, build, ("a", "n", "s", "extra")).keys()) == set(NAMES)
+    assert len(calls) == 2
+    cached_arrays("t", None, build, NAMES)
+    assert len(calls) == 3 and len(list(tmp_path.iterdir())) == 1
 
 
 def test_the_key_changes_with_every_input() -> None:

@@ -265,9 +265,26 @@ def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monke
     fresh = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                            env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty")})
     assert fresh.stdout.strip() == "False"
-    assert main(["check", "--set", "world.budget_s=1"]) == 0  # compiles or loads the kernels here
-    assert wbloc.hedac.kernels_cached() and "compiling" not in capsys.readouterr().err
+    assert main(["check", "--set", "world.budget_s=1"]) == 0  # compiles (and caches) the kernels, or loads them
+    capsys.readouterr()
+    assert wbloc.hedac.kernels_cached()
+    assert main(["check", "--set", "world.budget_s=1"]) == 0
+    assert "compiling" not in capsys.readouterr().err
     monkeypatch.setattr(wbloc.hedac, "kernels_cached", lambda: False)
     assert main(["check", "--set", "world.budget_s=1"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("wbloc: compiling the kernels")
+
+
+def test_settings_apply_together_and_a_table_or_a_second_line_is_refused(capsys, tmp_path) -> None:
+    """Settings are validated together (a box moved by its two corners), a later one of the same key wins, and
+    a whole table or a value spanning lines is refused in one line."""
+    from wbloc.cli import with_settings
+    from wbloc.experiments.scenario import load_scenario
+
+    scenario = load_scenario(SCENARIO_DIR / "localization.toml")
+    moved = with_settings(scenario, ["target.lower=[0.3, -0.2, 0.62]", "target.upper=[0.6, 0.2, 0.72]",
+                                     "ball.friction=0.2", "ball.friction=0.3"])  # lower alone: above upper
+    assert moved.target.lower == (0.3, -0.2, 0.62) and moved.ball.friction == 0.3
+    fails_with(capsys, ["check", "--set", "sensing={stiction=false}"], "--set sensing", "one by one")
+    fails_with(capsys, ["check", "--set", "field.sigma=0.01\nx=1"], "--set", "one line")

@@ -141,3 +141,20 @@ def test_vectorised_exp_is_within_one_ulp_of_math_exp() -> None:
     expected = np.array([math.exp(v) for v in x])
     assert np.all(np.abs(out - expected) <= np.spacing(expected))
     assert out[-1] == 1.0
+
+
+def test_the_fields_byte_count_is_the_hand_count_on_the_cube() -> None:
+    """The cube's field (50^3 cells, a uniform target over all of them, one explicit substep, footprints of
+    reach 3 cells): per step 16 B in each of an agent's 6^3 footprint cells, the source's integral reading the
+    coverage (8 B a cell), the stencil reading and writing u (16 B) and the source's pass reading and writing u
+    and reading the coverage (24 B)."""
+    from wbloc.bench import field_bytes_per_step
+    from wbloc.experiments.builders import make_policy, make_robot
+    from wbloc.experiments.scenario import SCENARIO_DIR, load_scenario
+
+    cube = load_scenario(SCENARIO_DIR / "cube_kinematic.toml")
+    robot = make_robot(cube.robot)
+    cells = 50 ** 3
+    ee, body = (make_policy(cube, robot, v) for v in ("ee", "links5-7"))
+    assert field_bytes_per_step(ee) == 16 * 6 ** 3 + 8 * cells + 16 * cells + 24 * cells
+    assert field_bytes_per_step(body) - field_bytes_per_step(ee) == 16 * 6 ** 3 * (len(body.agents) - 1)

@@ -202,3 +202,19 @@ def test_the_panda_collides_with_itself_but_not_with_its_neighbours() -> None:
             w.detect_collisions()
             pairs = {(c.link_a, c.link_b) for c in w.contacts(w.robot_id, w.robot_id) if c.distance < 0}
             assert w.panda.self_collision() and bool(pairs) == self_collision
+
+
+def test_the_robot_touches_the_floor_it_is_pressed_into_and_nothing_when_clear() -> None:
+    """World.robot_touching (what the motion meter leaves out of its peaks): the arm folded down into the floor
+    touches it; raised, it touches nothing."""
+    from wbloc.sim.world import World
+
+    world = World(self_collision=True)
+    try:
+        for q, touching in (([0, 0, 0, -1.5, 0, 1.5, 0], False), ([0, 1.7, 0, -0.3, 0, 2.0, 0], True)):
+            world.reset_arm(np.array(q, dtype=float))
+            world.detect_collisions()
+            assert world.robot_touching() is touching
+            assert touching == any(c.touching and c.body_b == world.floor_id for c in world.contacts(world.robot_id))
+    finally:
+        world.close()

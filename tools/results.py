@@ -111,8 +111,12 @@ def collect(name: str, out: Path, results: Path, seconds: float, command: str) -
         for f in ("summary.json", "run.json"):
             shutil.copy(out / f, keep / f)
         lines = (out / "trials.jsonl").read_bytes()
-        first = [line for line in lines.decode().splitlines() if json.loads(line).get("trial") == 0]
-        (keep / "trial0.jsonl").write_text("".join(line + "\n" for line in first))
+        latest = {}  # a trial's record is its last line
+        for line in lines.decode().splitlines():
+            record = json.loads(line)
+            if record.get("trial") == 0:
+                latest[record["variant"]] = line
+        (keep / "trial0.jsonl").write_text("".join(line + "\n" for line in latest.values()))
         digest = hashlib.sha256(lines).hexdigest()
     elif run.kind == "sweep":
         for f in ("sweep.json", "sweep.csv"):
@@ -145,11 +149,14 @@ def run_all(names: list[str], runs_dir: Path, results: Path, extra: list[str]) -
         if run.kind == "bench":
             out.mkdir(parents=True)
             done = subprocess.run([*_wbloc(), *argv], cwd=ROOT, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise SystemExit(f"results: {name} exited with {done.returncode}: {done.stderr.strip()[-300:]}")
             (out / "bench.json").write_text(done.stdout)
         else:
             done = subprocess.run([*_wbloc(), *argv, *more], cwd=ROOT)
-        if done.returncode not in (0, 1):
-            raise SystemExit(f"results: {name} exited with {done.returncode}")
+        if done.returncode != 0:
+            raise SystemExit(f"results: {name} exited with {done.returncode} (failed trials or an error: nothing "
+                             f"is collected from a run the README cannot quote)")
         shown = " ".join([run.command(f"runs/{name}"), *(a for a in more if a != "--quiet")])
         collect(name, out, results, time.perf_counter() - start, shown)
     for figure, sources in PAPER_FIGURES.items():
@@ -198,7 +205,8 @@ def _source(results: Path, *names: str) -> str:
     manifest = json.loads((results / "runs.json").read_text())
     parts = [f"`{manifest[n]['command']}` ({_duration(manifest[n]['seconds'])})" for n in names]
     m = manifest[names[0]]
-    return (f"From {', '.join(parts)}, on {m['cores']} cores at commit {m['commit']} ({m['date']}); "
+    commits = ", ".join(dict.fromkeys(manifest[n]["commit"] for n in names))
+    return (f"From {', '.join(parts)}, on {m['cores']} cores at commit {commits} ({m['date']}); "
             f"`python tools/results.py run --only {' '.join(names)}` reruns it and rewrites this table.")
 
 
@@ -232,8 +240,7 @@ def localization_table(results: Path, name: str = "localization", variants: list
     budget = s["budget_s"]
     rows = ["| variant | found | time to touch, KM median [95 %] | of found | link right | contact point "
             "mm (p90) | centre mm (p90) | delay ms | force N (peak, p95) | stop mm | false alarms (per h, <= 95 %) "
-            "| floor or self | misclassified |", "|---|" * 13]
-    rows[1] = "|" + "---|" * 13
+            "| floor or self | misclassified |", "|" + "---|" * 13]
     for v, e in s["variants"].items():
         if variants and v not in variants:
             continue
@@ -273,8 +280,8 @@ EFFECTS = {"localization": "all on (default)", "no-stiction": "stiction off", "n
 
 
 def effects_table(results: Path) -> str:
-    """links5-7 with each of the real arm's effects switched off in turn (same seeds, trials 0-49)."""
-    rows = ["| links5-7, 50 trials | found | KM median s | link right | contact point mm (p90) | centre mm | delay ms "
+    """links5-7 with each of the real arm's effects switched off in turn (the same seeds and trials)."""
+    rows = ["| links5-7 | found | KM median s | link right | contact point mm (p90) | centre mm | delay ms "
             "| peak force N | false alarms | floor or self | misclassified | self contacts |", "|" + "---|" * 12]
     for name, label in EFFECTS.items():
         e = _load(results, name)["variants"]["links5-7"]
@@ -328,7 +335,8 @@ def bench_table(results: Path) -> str:
             f"| fast / reference | {one['speedup_vs_reference']}x | {b['speedup_vs_reference']}x |",
             *(f"| {label}: the field's memory floor, steps/s (MB a step at GB/s) | {f['floor_steps_per_s']:.0f} "
               f"({f['bytes_per_step'] / 1e6:.2f} at {f['bandwidth_gb_s']:g}); the step runs at 1/{f['ratio']:.1f} "
-              f"of it | |" for label, f in (("whole body", b["floor"]["wholebody"]), ("end-effector", b["floor"]["ee"]))),
+              f"of it | |"
+              for label, f in (("whole body", b["floor"]["wholebody"]), ("end-effector", b["floor"]["ee"]))),
             f"| SMC whole body / ee, steps/s | {one['smc_wholebody_steps_per_s']:.0f} / "
             f"{one['smc_ee_steps_per_s']:.0f} | {b['smc_wholebody_steps_per_s']:.0f} / {b['smc_ee_steps_per_s']:.0f} |",
             f"| localization trial (links5-7), real-time factor | {one_r['realtime_factor']:.1f}x "

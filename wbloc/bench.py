@@ -24,7 +24,7 @@ import numpy as np
 from wbloc.experiments.builders import collision_checker, initial_configuration, make_policy, make_robot
 from wbloc.experiments.scenario import SCENARIO_DIR, Scenario, load_scenario
 from wbloc.experiments.seeds import start_rng, trial_seed
-from wbloc.hedac import set_threads
+from wbloc.hedac import Explorer, set_threads
 
 
 def _with_backend(scenario: Scenario, backend: str) -> Scenario:
@@ -51,19 +51,22 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
     return statistics.median(rates), np.array(q_dots)
 
 
-def field_bytes_per_step(explorer: object) -> int:
-    """The bytes the heat field's compiled tick moves (one thread, explicit solver): each agent's footprint box
-    read and written (16 B a cell), the source's integral reading the coverage (and a non-uniform target) over
-    the target's support box, then per substep u read and written over the grid and the coverage (and the
-    target) read over the box. Everything else a step does (kinematics, sampling, the consensus) is
-    arithmetic on the agents and not counted."""
+def field_bytes_per_step(explorer: Explorer) -> int:
+    """The bytes the heat field's compiled tick moves (one thread, explicit solver): each agent's footprint
+    box read and written (16 B a cell; (2 reach)^d cells, the mean over agents' offsets), the source's
+    integral reading the coverage (and a non-uniform target) over the target's support box, then per substep
+    the stencil reading and writing u over the grid, and the source's pass reading and writing u and reading
+    the coverage (and the target) over the box. Everything else a step does (kinematics, sampling, the
+    consensus, the stencil's arithmetic) is not counted."""
     fast = explorer.field._fast
+    if not fast.explicit:
+        raise ValueError("the count is the explicit solver's")
     b = fast.support
     box = max(0, int(b[1] - b[0])) * max(0, int(b[3] - b[2])) * max(0, int(b[5] - b[4]))
-    per_box_cell = 8 * (1 if fast.p_uniform > 0 else 2)
-    footprint = (2 * int(fast.reach) + 1) ** (3 if fast.coverage.shape[2] > 1 else 2)
-    agents = len(explorer.agents)
-    return 16 * agents * footprint + per_box_cell * box + fast.n_sub * (16 * fast.u.size + per_box_cell * box)
+    reads = 8 * (1 if fast.p_uniform > 0 else 2)  # the coverage (and the target) of a box cell
+    footprint = (2.0 * fast.reach) ** (3 if fast.coverage.shape[2] > 1 else 2)
+    stamp = 16 * len(explorer.agents) * footprint
+    return int(stamp + reads * box + fast.n_sub * (16 * fast.u.size + (16 + reads) * box))
 
 
 def stream_bandwidth(cells: int, repeats: int = 200) -> float:
@@ -80,15 +83,18 @@ def stream_bandwidth(cells: int, repeats: int = 200) -> float:
     return 24 * cells / best
 
 
-def kernel_floor(scenario: Scenario, variant: str) -> dict:
-    """The field's memory floor of a variant's step: bytes per step over the bandwidth measured here, as
-    steps/s (the step cannot beat it; the agents' arithmetic is on top of it)."""
+def kernel_floors(scenario: Scenario, variants: tuple[str, ...]) -> dict[str, dict]:
+    """Each variant's field memory floor: its bytes per step over the bandwidth measured here (once, on the
+    field's working set), as steps/s; the step cannot beat it, and its arithmetic comes on top."""
     robot = make_robot(scenario.robot)
-    explorer = make_policy(scenario, robot, variant)
-    nbytes = field_bytes_per_step(explorer)
-    bandwidth = stream_bandwidth(explorer.field._fast.u.size)
-    return {"bytes_per_step": nbytes, "bandwidth_gb_s": round(bandwidth / 1e9, 1),
-            "floor_steps_per_s": round(bandwidth / nbytes, 1)}
+    explorers = {v: make_policy(scenario, robot, v) for v in variants}
+    bandwidth = stream_bandwidth(next(iter(explorers.values())).field._fast.u.size)
+    out = {}
+    for v, explorer in explorers.items():
+        nbytes = field_bytes_per_step(explorer)
+        out[v] = {"bytes_per_step": nbytes, "bandwidth_gb_s": round(bandwidth / 1e9, 1),
+                  "floor_steps_per_s": round(bandwidth / nbytes, 1)}
+    return out
 
 
 def measure(steps: int, repeats: int, threads: int) -> dict:
@@ -106,7 +112,7 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
                     "smc_wholebody": _rate(fast, "smc-links5-7", steps, repeats)[0],
                     "smc_ee": _rate(fast, "smc-ee", steps, repeats)[0]}
     set_threads(1)
-    floors = {v: kernel_floor(fast, v) for v in ("links5-7", "ee")}
+    floors = kernel_floors(fast, ("links5-7", "ee"))
     ref_steps = min(steps, max(10, steps // 10))
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
     best = rates[threads]
@@ -231,7 +237,8 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
     floor = physics_floor(s, q0, [(k - steps0, q_dot) for k, q_dot in sends if k >= steps0],
                           world._steps - steps0)
     return {"robot_s": robot_seconds, "wall_s": round(wall, 3), "realtime_factor": round(robot_seconds / wall, 1),
-            "floor_us_per_tick": round(floor / ticks * 1e6, 1), "floor_realtime_factor": round(robot_seconds / floor, 1),
+            "floor_us_per_tick": round(floor / ticks * 1e6, 1),
+            "floor_realtime_factor": round(robot_seconds / floor, 1),
             "ratio_to_floor": round(wall / floor, 2),
             "explorer_us_per_tick": round(timed_tick.seconds / ticks * 1e6, 1),
             "detector_us_per_tick": round(timed_detector.seconds / ticks * 1e6, 1),
@@ -247,9 +254,10 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
 
 
 def physics_floor(s: Scenario, q0: np.ndarray, sends: list[tuple[int, np.ndarray]], steps: int) -> float:
-    """Wall time [s] of PyBullet alone along a trial's servo commands: the same world (floor, the Panda with
-    its dynamics and self-collision) from the same start, the same velocity commands before the same physics
-    steps, and nothing else (no sensing, control, detection or scoring): the floor a trial runs against."""
+    """Wall time [s] of PyBullet alone along a trial's servo commands: the floor and the Panda with its
+    dynamics and self-collision (no ball: the timed trial keeps it out of reach), from the trial's start at
+    rest, the same velocity commands before the same physics steps, and nothing else (no sensing, control,
+    detection or scoring): the floor a trial runs against."""
     from wbloc.sim.world import World
 
     world = World(s.world.physics_hz, False, s.robot.base, control_dt=s.run.dt, dynamics=s.robot.dynamics,
@@ -280,7 +288,8 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
             done.append(realtime_factor(robot_seconds, BELIEF_VARIANT if n == BELIEF_VARIANT else "links5-7"))
     set_threads(1)
     median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
-    keys = ("realtime_factor", "floor_us_per_tick", "floor_realtime_factor", "ratio_to_floor", "explorer_us_per_tick", "detector_us_per_tick", "rest_us_per_tick",
+    keys = ("realtime_factor", "floor_us_per_tick", "floor_realtime_factor", "ratio_to_floor",
+            "explorer_us_per_tick", "detector_us_per_tick", "rest_us_per_tick",
             "physics_us_per_tick", "belief_us_per_tick", "clearance_us_per_tick", "motion_us_per_tick",
             "meter_us_per_tick")
     return {**median[threads], "threads": threads, "repeats": repeats,

@@ -43,14 +43,18 @@ def _version(package: str) -> str:
         return "none"
 
 
-def digest(parts: list[Any], code: list[Callable], packages: tuple[str, ...]) -> str:
+def digest(parts: list[Any], code: list[Callable], packages: tuple[str, ...]) -> str | None:
     """The key of an entry: ``parts`` (arrays by their bytes, dtype and shape; anything else by its repr), the
-    source of the modules defining ``code``, and the versions of wbloc and ``packages``."""
+    source of the modules defining ``code``, and the versions of wbloc and ``packages``; None (no caching)
+    when a module's source cannot be read (an installation without sources)."""
     h = hashlib.sha256()
     for package in ("wbloc", *packages):
         h.update(f"{package}={_version(package)};".encode())
     for fn in code:
-        h.update(inspect.getsource(inspect.getmodule(fn)).encode())
+        try:
+            h.update(inspect.getsource(inspect.getmodule(fn)).encode())
+        except (OSError, TypeError):
+            return None
     for part in parts:
         if isinstance(part, np.ndarray):
             h.update(f"{part.dtype}{part.shape}".encode())
@@ -60,16 +64,18 @@ def digest(parts: list[Any], code: list[Callable], packages: tuple[str, ...]) ->
     return h.hexdigest()
 
 
-def cached_arrays(name: str, key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """The arrays ``build()`` returns, from the entry ``<name>-<key>.npz`` if there is a readable one, else
-    computed (and stored, if the directory can be written)."""
+def cached_arrays(name: str, key: str | None, build: Callable[[], dict[str, np.ndarray]],
+                  names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The arrays ``names`` that ``build()`` returns, from the entry ``<name>-<key>.npz`` if there is a readable
+    one holding them, else computed (and stored, if the directory can be written; not with ``key`` None)."""
     folder = cache_dir()
-    if folder is None:
+    if folder is None or key is None:
         return build()
     path = folder / f"{name}-{key[:32]}.npz"
     try:
         with np.load(path, allow_pickle=False) as stored:
-            return {k: stored[k] for k in stored.files}
+            if set(stored.files) == set(names):
+                return {k: stored[k] for k in names}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile):
         pass
     arrays = build()

@@ -82,26 +82,32 @@ def setting(text: str) -> tuple[str, Any]:
     a bare word is a string)."""
     key, sep, value = text.partition("=")
     key, value = key.strip(), value.strip()
-    if not sep or not key or not value:
-        raise ScenarioError("expected KEY=VALUE (KEY a dotted key such as sensing.stiction)", f"--set {text}")
+    if not sep or not key or not value or not text.isprintable():
+        raise ScenarioError("expected KEY=VALUE on one line (KEY a dotted key such as sensing.stiction)",
+                            f"--set {text if text.isprintable() else show_value(text)}")
     try:
-        return key, tomllib.loads(f"value = {value}")["value"]
+        parsed = tomllib.loads(f"value = {value}")
     except tomllib.TOMLDecodeError:
         if not all(ch.isalnum() or ch in "-_." for ch in value):
             raise ScenarioError(f"not a TOML value: {show_value(value)}", f"--set {key}") from None
         return key, value
+    if isinstance(parsed["value"], dict):
+        raise ScenarioError("a table's keys are set one by one (--set TABLE.KEY=VALUE)", f"--set {key}")
+    return key, parsed["value"]
 
 
 def with_settings(scenario: Scenario, settings: list[str] | None) -> Scenario:
-    """The scenario with the command line's ``--set KEY=VALUE`` applied in order (ScenarioError names the
-    option and the key)."""
-    for text in settings or ():
-        key, value = setting(text)
-        try:
-            scenario = scenario.with_values({key: value})
-        except ScenarioError as exc:
-            raise ScenarioError(exc.detail if exc.field == key else str(exc), f"--set {key}") from None
-    return scenario
+    """The scenario with the command line's ``--set KEY=VALUE`` applied together, then validated (a
+    ScenarioError names the option and the key; a later setting of a key wins)."""
+    values = dict(setting(text) for text in settings or ())
+    if not values:
+        return scenario
+    try:
+        return scenario.with_values(values)
+    except ScenarioError as exc:
+        key = exc.field if exc.field in values else next(iter(values))
+        shown = exc.detail if exc.field in values else str(exc)
+        raise ScenarioError(shown, f"--set {key}" if len(values) == 1 or exc.field in values else "--set") from None
 
 
 def _in_range(value: float, low: float, high: float, option: str) -> None:

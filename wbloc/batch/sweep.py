@@ -113,6 +113,8 @@ def grid_points(scenario: Scenario, params: list[Param]) -> list[Point]:
             point = scenario.with_values({p.key: v for p, v in zip(params, values)})
         except ScenarioError as exc:
             shown = ", ".join(f"{p.key}={v}" for p, v in zip(params, values))
+            if exc.field in keys:
+                raise ScenarioError(f"{exc.detail} (at {shown})", f"--param {exc.field}") from None
             raise ScenarioError(f"{exc} (at {shown})", "--param") from None
         points.append(Point(values, point, _point_name(index, params, values)))
     return points

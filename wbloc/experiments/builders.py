@@ -166,14 +166,15 @@ def link_distances(model: Panda) -> LinkDistances:
     per process and on disk, :mod:`wbloc.cache`, keyed by the links' hulls and the code that computes them)."""
     if not _DISTANCES:
         hulls = [h.vertices for link in range(1, N_LINKS + 1) for h in model.hulls(link)]
-        key = digest(hulls, [compute_link_distances, surface_points, matmul, Panda], ("numpy", "scipy", "trimesh"))
+        key = digest(hulls, [compute_link_distances, surface_points, matmul, Panda, link_distances],
+                     ("numpy", "scipy", "trimesh"))
 
         def build() -> dict[str, np.ndarray]:
             d = compute_link_distances(model)
             return {"values": d.values, "offset": d.offset, "shape": d.shape, "lower": d.lower,
                     "spacing": np.array(d.spacing), "reach": np.array(d.reach)}
 
-        a = cached_arrays("link-distances", key, build)
+        a = cached_arrays("link-distances", key, build, LinkDistances._fields)
         _DISTANCES.append(LinkDistances(a["values"], a["offset"], a["shape"], a["lower"], float(a["spacing"]),
                                         float(a["reach"])))
     return _DISTANCES[0]

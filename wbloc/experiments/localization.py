@@ -480,8 +480,7 @@ class LocalizationTrial:
             redrawn += 1
         self.truth = ContactDetector(world, self.ball)
         clearance = builders.self_clearance(robot) if scenario.robot.self_collision else None
-        truth = self.truth
-        self.meter = MotionMeter(world, world.panda.model.motion_limits, lambda: truth.touching)
+        self.meter = MotionMeter(world, world.panda.model.motion_limits, world.robot_touching)
         self.detector = self.truth if scenario.detector.kind == "contact" else \
             make_detector(world, scenario, self.ball, self.seed, robot, clearance)
         variant = scenario.variant(self.variant)

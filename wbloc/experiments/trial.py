@@ -14,7 +14,7 @@ from wbloc.errors import InfeasibleSetup, ScenarioError
 from wbloc.experiments.coverage import run_coverage_trial
 from wbloc.experiments.records import FailedTrial, Record
 from wbloc.experiments.scenario import Scenario
-from wbloc.hedac import set_threads
+from wbloc.hedac import get_threads, set_threads
 
 #: Control ticks of trial 0 that :func:`rehearse` runs per variant.
 REHEARSAL_TICKS = 2
@@ -64,7 +64,17 @@ def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1)
     short = replace(scenario, run=replace(run, steps=min(ticks, run.steps)),
                     world=replace(world, budget_s=min(ticks * run.dt, world.budget_s), gui=False))
     left_out = scenario.code_variants()
+    before = get_threads()
     set_threads(threads)
+    try:
+        _rehearse_variants(scenario, short, left_out)
+    finally:
+        set_threads(before)
+    return left_out
+
+
+def _rehearse_variants(scenario: Scenario, short: Scenario, left_out: tuple[str, ...]) -> None:
+    """:func:`rehearse`'s trials: trial 0 of each variant not left out, ``short``."""
     for i, v in enumerate(scenario.variants):
         if v.name in left_out:
             continue
@@ -78,4 +88,3 @@ def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1)
             message = str(exc).splitlines()[0][:200] if str(exc) else ""
             raise ScenarioError(f"trial 0 of variant {v.name!r} fails: {type(exc).__name__}: {message}",
                                 f"variants[{i}]") from None
-    return left_out

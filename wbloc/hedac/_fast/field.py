@@ -357,6 +357,6 @@ def kernels_cached() -> bool:
     """Whether the heat field's compiled kernels are in numba's disk cache; if not, the first field step of
     the process compiles them (and the rest of the trial's kernels), tens of seconds."""
     try:
-        return Path(_cover_while_diffusing._cache._cache_file._index_path).is_file()
+        return Path(_diffuse._cache._cache_file._index_path).is_file()  # every thread count's explicit step
     except AttributeError:  # another numba's internals: nothing to say
         return True
