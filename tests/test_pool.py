@@ -45,6 +45,20 @@ def _wait(condition, timeout: float = 300) -> None:  # noqa: ANN001 - a callable
     assert condition()
 
 
+def _settled(out: Path, enough: int, quiet_s: float = 5.0):  # noqa: ANN202 - a condition for _wait
+    """A condition: ``out`` holds ``enough`` records, or its count has not grown for ``quiet_s`` (every worker
+    waits in a held trial)."""
+    last = {"count": -1, "since": time.time()}
+
+    def condition() -> bool:
+        count = len(_jobs(out))
+        if count != last["count"]:
+            last["count"], last["since"] = count, time.time()
+        return count >= enough or time.time() - last["since"] > quiet_s
+
+    return condition
+
+
 def _children(parent: int, name: str) -> list[psutil.Process]:
     """The child processes of ``parent`` whose command line holds ``name`` (spawn_main: a pool worker)."""
     found = []
@@ -117,9 +131,9 @@ def test_killing_the_resource_tracker_then_one_worker_then_the_other_loses_nothi
     # the first worker's trial is submitted again behind those submitted (a few per worker ahead): so
     # it is one that does not wait, and it runs again before the other worker waits in another
     assert len(_jobs(out)) + MIN_AHEAD + 2 < free
-    # the other worker waits in a held trial; the lost one has run again (free) or, on a loaded machine where
-    # the replacement started late, waits behind the held ones submitted before it (free - 1)
-    _wait(lambda: len(_jobs(out)) >= free - 1)
+    # the other worker waits in a held trial; the lost one has run again (free), or, on a loaded machine where
+    # the replacement started late, it waits behind held ones: then the records stop growing
+    _wait(_settled(out, free - 1))
     other.kill()
     (tmp_path / "hold").unlink()
     _, err = batch.communicate(timeout=300)

@@ -41,7 +41,12 @@ def test_norm_is_the_sum_of_squares_in_index_order(v: list[float]) -> None:
     assert ulps_apart(norm(v), float(np.linalg.norm(v))) <= 4  # BLAS's ddot may order and fuse otherwise
 
 
-@given(vectors)
+#: Components whose squares (and sums of squares) stay normal doubles: scaling them by 4 is exact.
+unscaled = st.one_of(st.just(0.0), st.floats(min_value=1e-150, max_value=1e3),
+                     st.floats(min_value=-1e3, max_value=-1e-150))
+
+
+@given(st.lists(unscaled, min_size=1, max_size=7))
 def test_norm_scales_exactly_by_powers_of_two(v: list[float]) -> None:
     assert norm([4.0 * x for x in v]) == 4.0 * norm(v)
 
