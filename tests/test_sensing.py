@@ -445,6 +445,8 @@ def test_calibrate_end_to_end_from_seeds_no_run_uses(tmp_path, capsys) -> None:
     hours = report["held_out_s"] / 3600
     assert report["false_alarms_per_hour_upper95"] == pytest.approx(
         rate_upper_bound(report["held_out_false_alarms"], hours))
+    assert sum(report["held_out_false_alarms_per_run"].values()) == report["held_out_false_alarms"]
+    assert set(report["held_out_false_alarms_per_run"]) <= {"1"}  # the held-out run is calibration run 1
     assert "thresholds = [" in capsys.readouterr().out and (out / "calibration.png").is_file()
     runs = {calibration_seed(root, i) for root in range(3) for i in range(100)}
     assert not runs & {trial_seed(root, i) for root in range(3) for i in range(10_000)}

@@ -42,7 +42,7 @@ class Run:
     """A run the README quotes: the ``wbloc`` arguments (``{out}`` is the run's directory) and what to keep."""
 
     argv: tuple[str, ...]
-    kind: str = "run"  # run | sweep | bench
+    kind: str = "run"  # run | sweep | bench | calibrate
     figures: dict[str, str] = field(default_factory=dict)  # docs/<name> <- a file of the run directory
 
     def command(self, out: str) -> str:
@@ -72,6 +72,8 @@ RUNS: dict[str, Run] = {
                        "links5-7,link7", "--trials", "10", "--variant", "ee", "--variant", "link7", "--variant",
                        "links5-7", "--out", "{out}"), "sweep",
                       {"sweep-cube-links5-7-link7.png": "map-links5-7-link7-1500.png"}),
+    "calibration": Run(("calibrate", "--runs", "20", "--held-out", "31", "--seconds", "120", "--out", "{out}"),
+                       "calibrate"),
     "bench": Run(("bench", "--repeats", "5", "--json"), "bench"),
     "bench-realtime": Run(("bench", "--realtime", "30", "--repeats", "3", "--json"), "bench"),
 }
@@ -121,6 +123,9 @@ def collect(name: str, out: Path, results: Path, seconds: float, command: str) -
     elif run.kind == "sweep":
         for f in ("sweep.json", "sweep.csv"):
             shutil.copy(out / f, keep / f)
+        digest = None
+    elif run.kind == "calibrate":
+        shutil.copy(out / "calibration.json", keep / "calibration.json")
         digest = None
     else:
         shutil.copy(out / "bench.json", keep / "bench.json")
@@ -355,6 +360,22 @@ def bench_table(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + _source(results, "bench", "bench-realtime")
 
 
+def calibration_table(results: Path) -> str:
+    """The bundled thresholds (the file's own held-out check) beside what ``wbloc calibrate`` gives today."""
+    bundled = json.loads((ROOT / "wbloc" / "scenarios" / "calibration.json").read_text())
+    today = _load(results, "calibration", "calibration.json")
+    rows = ["| | thresholds, joints 1-7 [N m] | held-out motion | false alarms (per h, <= 95 %) "
+            "| the runs they fell in |", "|---|---|---|---|---|"]
+    for label, c in (("bundled (`wbloc/scenarios/calibration.json`)", bundled), ("`wbloc calibrate` today", today)):
+        per_run = c.get("held_out_false_alarms_per_run")
+        where = "-" if per_run is None else ", ".join(f"{n} in run {r}" for r, n in
+                                                       sorted(per_run.items(), key=lambda p: -p[1])) or "none"
+        rows.append(f"| {label} | {', '.join(f'{t:.2f}' for t in c['thresholds'])} | {c['held_out_s'] / 60:.0f} min "
+                    f"({c['held_out']} runs) | {c['held_out_false_alarms']} ({c['false_alarms_per_hour']:.1f}/h, <= "
+                    f"{c['false_alarms_per_hour_upper95']:.1f}) | {where} |")
+    return "\n".join(rows) + "\n\n" + _source(results, "calibration")
+
+
 def runs_table(results: Path) -> str:
     """Every stored run: its command, how long it took, where and when."""
     manifest = json.loads((results / "runs.json").read_text())
@@ -374,6 +395,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "localization": lambda r: localization_table(r),
     "belief": belief_table,
     "effects": effects_table,
+    "calibration": calibration_table,
     "sweep-x": lambda r: sweep_table(r, "sweep-x"),
     "sweep-cube": lambda r: sweep_table(r, "sweep-cube"),
     "bench": bench_table,

@@ -387,6 +387,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
               "free_motion_peak": [round(float(v), 3) for v in result.peak],
               "calibration_s": result.calibration_s, "held_out_s": result.held_out_s,
               "held_out_false_alarms": result.held_out_false_alarms,
+              "held_out_false_alarms_per_run": {str(args.runs + i): n for i, n in enumerate(result.held_out_per_run)
+                                                if n},
               "false_alarms_per_hour": result.false_alarms_per_hour,
               "false_alarms_per_hour_upper95": result.false_alarms_upper_per_hour}
     out.write_text("calibration.json", json.dumps(report, indent=1) + "\n")
@@ -399,6 +401,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"held out: {result.held_out_false_alarms} false alarms in {result.held_out_s:.0f} s of motion "
           f"({result.false_alarms_per_hour:.1f} per hour, at most {result.false_alarms_upper_per_hour:.2f} "
           f"at 95 %)")
+    worst = sorted(enumerate(result.held_out_per_run), key=lambda p: -p[1])[:3]
+    if result.held_out_false_alarms:
+        print("  in the held-out runs: " + ", ".join(f"{n} in run {args.runs + i}" for i, n in worst if n)
+              + (" (and others)" if sum(n for _, n in worst) < result.held_out_false_alarms else ""))
     print(f"[detector] thresholds = [{', '.join(f'{v:.3f}' for v in result.thresholds)}]")
     print(f"written: {out.file('calibration.json')}, {out.file('calibration.png')}")
     return 0

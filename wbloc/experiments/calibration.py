@@ -29,13 +29,15 @@ CONTACT_GUARD_S = 0.25
 
 class Calibration(NamedTuple):
     """Thresholds (7,) [N m] and what they give: the calibration and held-out motion [s], the
-    false alarms on the held-out runs, and each joint's largest free-motion |r_j| [N m]."""
+    false alarms on the held-out runs (in all, and per held-out run), and each joint's largest free-motion
+    |r_j| [N m]."""
 
     thresholds: np.ndarray
     calibration_s: float
     held_out_s: float
     held_out_false_alarms: int
     peak: np.ndarray
+    held_out_per_run: tuple[int, ...] = ()
 
     @property
     def false_alarms_per_hour(self) -> float:
@@ -108,6 +110,7 @@ def calibrate(scenario: Scenario, variant: str, runs: int, held_out: int, second
     fit, check = traces[:runs], traces[runs:]
     limits = calibration.thresholds(fit, dt, rate_per_hour, margin)
     peak = np.max([np.abs(t).max(axis=0) for t in fit if len(t)], axis=0)
+    per_run = tuple(calibration.false_alarms([t], limits) for t in check)
     result = Calibration(limits, sum(len(t) for t in fit) * dt, sum(len(t) for t in check) * dt,
-                         calibration.false_alarms(check, limits), peak)
+                         sum(per_run), peak, per_run)
     return result, traces
