@@ -158,3 +158,20 @@ def test_the_fields_byte_count_is_the_hand_count_on_the_cube() -> None:
     ee, body = (make_policy(cube, robot, v) for v in ("ee", "links5-7"))
     assert field_bytes_per_step(ee) == 16 * 6 ** 3 + 8 * cells + 16 * cells + 24 * cells
     assert field_bytes_per_step(body) - field_bytes_per_step(ee) == 16 * 6 ** 3 * (len(body.agents) - 1)
+
+
+@pytest.mark.parametrize("shape", [(30, 24), (16, 18, 14)])
+def test_the_benchs_vectorised_stamp_is_eq_7_as_the_reference_stamps_it(shape: tuple[int, ...]) -> None:
+    """The bench's independent numpy step stamps what the reference does (to rounding), agents near the borders
+    and outside the grid included, and returns the same integral."""
+    from wbloc.bench import vectorised_stamp
+    from wbloc.hedac.field import stamp_coverage
+
+    grid = Grid(lower=(0.0,) * len(shape), cell=0.01, shape=shape)
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-0.02, 0.01 * np.array(shape) + 0.02, size=(200, len(shape)))
+    eps = eps_from_sigma(0.013)
+    reference, vectorised = np.zeros(shape), np.zeros(shape)
+    added = stamp_coverage(grid, reference, points, eps, 0.02), vectorised_stamp(grid, vectorised, points, eps, 0.02)
+    np.testing.assert_allclose(vectorised, reference, rtol=1e-12, atol=1e-15)
+    assert added[1] == pytest.approx(added[0], rel=1e-12)

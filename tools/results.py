@@ -338,6 +338,10 @@ def bench_table(results: Path) -> str:
             f"| end-effector, one agent, steps/s | {one['ee_steps_per_s']:.0f} | {b['ee_steps_per_s']:.0f} |",
             f"| numpy reference (whole body), steps/s | {b['reference_wholebody_steps_per_s']:.1f} | |",
             f"| fast / reference | {one['speedup_vs_reference']}x | {b['speedup_vs_reference']}x |",
+            f"| numpy, eq. 7 vectorised (an independent numpy step), whole body / end-effector, steps/s "
+            f"| {b['independent']['wholebody_steps_per_s']:.0f} / {b['independent']['ee_steps_per_s']:.0f} | |",
+            f"| fast / independent numpy, whole body / end-effector | {b['independent']['wholebody_speedup']}x / "
+            f"{b['independent']['ee_speedup']}x | |",
             *(f"| {label}: the field's memory floor, steps/s (MB a step at GB/s) | {f['floor_steps_per_s']:.0f} "
               f"({f['bytes_per_step'] / 1e6:.2f} at {f['bandwidth_gb_s']:g}); the step runs at 1/{f['ratio']:.1f} "
               f"of it | |"

@@ -24,7 +24,9 @@ import numpy as np
 from wbloc.experiments.builders import collision_checker, initial_configuration, make_policy, make_robot
 from wbloc.experiments.scenario import SCENARIO_DIR, Scenario, load_scenario
 from wbloc.experiments.seeds import start_rng, trial_seed
-from wbloc.hedac import Explorer, set_threads
+from wbloc.hedac import Explorer, Grid, set_threads
+from wbloc.hedac import field as field_module
+from wbloc.hedac.field import footprint_reach_cells
 
 
 def _with_backend(scenario: Scenario, backend: str) -> Scenario:
@@ -49,6 +51,45 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
             q_dots.append(tick.q_dot)
         rates.append(steps / (time.perf_counter() - start))
     return statistics.median(rates), np.array(q_dots)
+
+
+def vectorised_stamp(grid: Grid, coverage: np.ndarray, points: np.ndarray, eps: float, dt: float) -> float:
+    """Eq. 7 for all agents at once, as an independent numpy implementation would write it (for the rate it
+    runs at, not for records: its sums are ordered otherwise than :func:`wbloc.hedac.field.stamp_coverage`'s).
+
+    Each axis' window of cells within reach of each agent, its factor exp(-eps^2 d^2) (eq. 8 is separable),
+    their outer product, and one unbuffered scatter-add into the coverage. Returns the integral added."""
+    reach = footprint_reach_cells(grid, eps)
+    width = 2 * math.ceil(reach) + 1
+    points = np.atleast_2d(points)
+    lower, cell, shape = np.array(grid.lower), grid.cell, np.array(grid.shape)
+    t = (points - lower) / cell - 0.5  # (N, d) positions in cells
+    first = np.ceil(t - reach).astype(np.int64)
+    index = first[:, :, None] + np.arange(width)  # (N, d, width)
+    offset = (index + 0.5) * cell + lower[None, :, None] - points[:, :, None]
+    inside = (index >= 0) & (index < shape[None, :, None]) & (np.abs(index - t[:, :, None]) <= reach)
+    factor = np.where(inside, np.exp(-(eps * eps) * offset * offset), 0.0)
+    index = np.clip(index, 0, shape[None, :, None] - 1)
+    if grid.dim == 3:
+        phi = factor[:, 0, :, None, None] * factor[:, 1, None, :, None] * factor[:, 2, None, None, :] * dt
+        flat = (index[:, 0, :, None, None] * shape[1] + index[:, 1, None, :, None]) * shape[2] \
+            + index[:, 2, None, None, :]
+    else:
+        phi = factor[:, 0, :, None] * factor[:, 1, None, :] * dt
+        flat = index[:, 0, :, None] * shape[1] + index[:, 1, None, :]
+    np.add.at(coverage.reshape(-1), flat.reshape(-1), phi.reshape(-1))
+    return float(phi.sum()) * grid.cell_volume
+
+
+def _independent_rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[float, np.ndarray]:
+    """:func:`_rate` of the numpy field with :func:`vectorised_stamp` in place of the reference's per-agent
+    stamp: the independent numpy step the compiled one is measured against."""
+    original = field_module.stamp_coverage
+    field_module.stamp_coverage = vectorised_stamp
+    try:
+        return _rate(_with_backend(scenario, "numpy"), variant, steps, repeats)
+    finally:
+        field_module.stamp_coverage = original
 
 
 def field_bytes_per_step(explorer: Explorer) -> int:
@@ -115,6 +156,9 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
     floors = kernel_floors(fast, ("links5-7", "ee"))
     ref_steps = min(steps, max(10, steps // 10))
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
+    ind_steps = min(steps, max(20, steps // 3))
+    independent = {"wholebody": _independent_rate(cube, "links5-7", ind_steps, repeats),
+                   "ee": _independent_rate(cube, "ee", ind_steps, repeats)}
     best = rates[threads]
     wb, wb_qd = best["wholebody"]
     diff = float(np.abs(wb_qd[:ref_steps] - ref_qd).max())
@@ -136,6 +180,13 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
         "floor": {"wholebody": {**floors["links5-7"], "ratio": round(floors["links5-7"]["floor_steps_per_s"]
                                                                     / rates[1]["wholebody"][0], 2)},
                   "ee": {**floors["ee"], "ratio": round(floors["ee"]["floor_steps_per_s"] / rates[1]["ee"], 2)}},
+        "independent": {
+            "what": "numpy, eq. 7 vectorised over the agents (bench.vectorised_stamp), the rest the reference's",
+            **{f"{name}_steps_per_s": round(independent[name][0], 1) for name in independent},
+            "wholebody_speedup": round(rates[1]["wholebody"][0] / independent["wholebody"][0], 1),
+            "ee_speedup": round(rates[1]["ee"] / independent["ee"][0], 1),
+            "max_abs_q_dot_difference": float(np.abs(rates[1]["wholebody"][1][:ind_steps]
+                                                     - independent["wholebody"][1]).max())},
         "max_abs_q_dot_difference": diff,
         "agents": cube.variant("links5-7").agents,
         "grid": list(cube.grid.shape),
@@ -349,6 +400,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"  {'whole body (reference)':<26}{r['reference_wholebody_steps_per_s']:>12.1f}{'':>12}  steps/s"
           f"  -> fast is {one['speedup_vs_reference']}x (1 thread, as the reference), "
           f"{r['speedup_vs_reference']}x ({n} threads)")
+    ind = r["independent"]
+    print(f"  {'whole body (numpy, vect.)':<26}{ind['wholebody_steps_per_s']:>12.1f}{'':>12}  steps/s  -> fast is "
+          f"{ind['wholebody_speedup']}x (1 thread; eq. 7 vectorised over the agents, the rest the reference's)")
+    print(f"  {'ee (numpy, vectorised)':<26}{ind['ee_steps_per_s']:>12.1f}{'':>12}  steps/s  -> fast is "
+          f"{ind['ee_speedup']}x; q_dot within {ind['max_abs_q_dot_difference']:.1e} rad/s of the fast path's")
     for name, label in (("wholebody", "whole body"), ("ee", "ee, one agent")):
         f = r["floor"][name]
         print(f"  {label + ' field floor':<26}{f['floor_steps_per_s']:>12.1f}{'':>12}  steps/s  "
