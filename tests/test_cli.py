@@ -146,6 +146,9 @@ def test_bench_json_is_one_clean_object() -> None:
         assert keys <= result.keys()
     assert result["environment_detections"] == 0 and result["agents"] == 800
     assert 0 < result["physics_us_per_tick"] < result["rest_us_per_tick"]  # the PyBullet steps are part of the rest
+    # the physics floor replays the trial's commands alone: cheaper than the trial, and what the ratio says
+    assert 0 < result["floor_us_per_tick"] and result["ratio_to_floor"] > 1
+    assert result["floor_realtime_factor"] > result["realtime_factor"]
 
 
 def test_a_scenario_given_as_a_pipe_is_read_once_and_copied_exactly(small_scenario, tmp_path) -> None:
@@ -288,3 +291,16 @@ def test_settings_apply_together_and_a_table_or_a_second_line_is_refused(capsys,
     assert moved.target.lower == (0.3, -0.2, 0.62) and moved.ball.friction == 0.3
     fails_with(capsys, ["check", "--set", "sensing={stiction=false}"], "--set sensing", "one by one")
     fails_with(capsys, ["check", "--set", "field.sigma=0.01\nx=1"], "--set", "one line")
+
+
+def test_resume_needs_the_settings_the_run_was_made_with(small_scenario, tmp_path, capsys) -> None:
+    """--resume of a run made with --set compares the scenario as run: the same settings resume, others are
+    refused in one line, exit 2, nothing written."""
+    path = small_scenario("planar_x", steps=6, trials=2)
+    base = ["run", str(path), "--variant", "single", "--quiet", "--out", str(tmp_path / "run")]
+    assert main([*base, "--set", "field.sigma=0.02"]) == 0
+    before = (tmp_path / "run" / "trials.jsonl").read_bytes()
+    assert main([*base, "--set", "field.sigma=0.02", "--resume"]) == 0
+    capsys.readouterr()
+    fails_with(capsys, [*base, "--resume"], "--resume")
+    assert (tmp_path / "run" / "trials.jsonl").read_bytes() == before
