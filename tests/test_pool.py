@@ -45,18 +45,16 @@ def _wait(condition, timeout: float = 300) -> None:  # noqa: ANN001 - a callable
     assert condition()
 
 
-def _settled(out: Path, enough: int, quiet_s: float = 5.0):  # noqa: ANN202 - a condition for _wait
-    """A condition: ``out`` holds ``enough`` records, or its count has not grown for ``quiet_s`` (every worker
-    waits in a held trial)."""
-    last = {"count": -1, "since": time.time()}
-
-    def condition() -> bool:
-        count = len(_jobs(out))
-        if count != last["count"]:
-            last["count"], last["since"] = count, time.time()
-        return count >= enough or time.time() - last["since"] > quiet_s
-
-    return condition
+def _wait_for_holder(parent: int, folder: Path, exclude: int, timeout: float = 300) -> psutil.Process:
+    """A live pool worker of ``parent`` (not ``exclude``) that holds a trial (its ``holding-<pid>`` file in
+    ``folder``, which the policy writes)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        for worker in _children(parent, "spawn_main"):
+            if worker.pid != exclude and (folder / f"holding-{worker.pid}").exists():
+                return worker
+        time.sleep(0.05)
+    raise AssertionError("no worker of the batch came to hold a trial")
 
 
 def _children(parent: int, name: str) -> list[psutil.Process]:
@@ -96,6 +94,8 @@ def make_policy(context):
     seed = context.rng.bit_generator.seed_seq.entropy
     if seed in {kill} and (HERE / "kill").exists():
         os.kill(os.getpid(), signal.SIGKILL)
+    if seed in {hold} and (HERE / "hold").exists():
+        (HERE / f"holding-{{os.getpid()}}").touch()  # this worker now holds
     while seed in {hold} and (HERE / "hold").exists():
         time.sleep(0.05)
     KEPT.append(b"\\1" * ({leak_mib} << 20))  # what a leaky trial leaves behind in its process
@@ -131,10 +131,10 @@ def test_killing_the_resource_tracker_then_one_worker_then_the_other_loses_nothi
     # the first worker's trial is submitted again behind those submitted (a few per worker ahead): so
     # it is one that does not wait, and it runs again before the other worker waits in another
     assert len(_jobs(out)) + MIN_AHEAD + 2 < free
-    # the other worker waits in a held trial; the lost one has run again (free), or, on a loaded machine where
-    # the replacement started late, it waits behind held ones: then the records stop growing
-    _wait(_settled(out, free - 1))
-    other.kill()
+    # then a worker of the batch other than the killed one holds a trial (held trials come last, so every free
+    # trial has been handed out): kill it while it holds
+    holding = _wait_for_holder(batch.pid, tmp_path, exclude=first.pid)
+    holding.kill()
     (tmp_path / "hold").unlink()
     _, err = batch.communicate(timeout=300)
     assert batch.returncode == 0 and err == "", err
@@ -185,7 +185,7 @@ def _peaks_stay_flat(small_scenario, tmp_path, trials: int) -> None:  # noqa: AN
         batch = thread.submit(run_batch, scenario, out, workers=2, progress=False)
         samples = []  # (trials recorded, the largest resident set of a worker [bytes])
         while not batch.done():
-            time.sleep(0.1)
+            time.sleep(0.01)  # a quarter of the short trials can pass within a tenth of a second
             rss = [_rss(p) for p in _children(os.getpid(), "spawn_main")]
             if (out / "trials.jsonl").exists():
                 samples.append(((out / "trials.jsonl").read_bytes().count(b"\n"), max(rss, default=0)))
