@@ -78,6 +78,10 @@ RUNS: dict[str, Run] = {
     "bench-realtime": Run(("bench", "--realtime", "30", "--repeats", "3", "--json"), "bench"),
 }
 
+#: The files of a run directory the tables read, by the kind of run.
+KEPT = {"run": ("summary.json", "run.json"), "sweep": ("sweep.json", "sweep.csv"), "calibrate": ("calibration.json",),
+        "bench": ("bench.json",)}
+
 #: Paper-form figures: docs/<file> <- ``wbloc plot`` of these runs.
 PAPER_FIGURES = {"fig5.png": ("gmm", "x"), "fig6.png": ("cube",)}
 
@@ -109,27 +113,15 @@ def collect(name: str, out: Path, results: Path, seconds: float, command: str) -
     if keep.exists():
         shutil.rmtree(keep)
     keep.mkdir(parents=True)
+    for f in KEPT[run.kind]:
+        shutil.copy(out / f, keep / f)
+    digest = None
     if run.kind == "run":
-        for f in ("summary.json", "run.json"):
-            shutil.copy(out / f, keep / f)
-        lines = (out / "trials.jsonl").read_bytes()
-        latest = {}  # a trial's record is its last line
-        for line in lines.decode().splitlines():
-            record = json.loads(line)
-            if record.get("trial") == 0:
-                latest[record["variant"]] = line
-        (keep / "trial0.jsonl").write_text("".join(line + "\n" for line in latest.values()))
-        digest = hashlib.sha256(lines).hexdigest()
-    elif run.kind == "sweep":
-        for f in ("sweep.json", "sweep.csv"):
-            shutil.copy(out / f, keep / f)
-        digest = None
-    elif run.kind == "calibrate":
-        shutil.copy(out / "calibration.json", keep / "calibration.json")
-        digest = None
-    else:
-        shutil.copy(out / "bench.json", keep / "bench.json")
-        digest = None
+        from wbloc import RunDir
+
+        first = [r for r in RunDir(out).latest() if r.trial == 0]
+        (keep / "trial0.jsonl").write_text("".join(json.dumps(r.to_dict()) + "\n" for r in first))
+        digest = hashlib.sha256((out / "trials.jsonl").read_bytes()).hexdigest()
     for target, source in run.figures.items():
         shutil.copy(out / source, results.parent / target)
     manifest_path = results / "runs.json"

@@ -105,9 +105,10 @@ def with_settings(scenario: Scenario, settings: list[str] | None) -> Scenario:
     try:
         return scenario.with_values(values)
     except ScenarioError as exc:
-        key = exc.field if exc.field in values else next(iter(values))
-        shown = exc.detail if exc.field in values else str(exc)
-        raise ScenarioError(shown, f"--set {key}" if len(values) == 1 or exc.field in values else "--set") from None
+        if exc.field in values:  # the key itself
+            raise ScenarioError(exc.detail, f"--set {exc.field}") from None
+        only = f"--set {next(iter(values))}" if len(values) == 1 else "--set"
+        raise ScenarioError(str(exc), only) from None
 
 
 def _in_range(value: float, low: float, high: float, option: str) -> None:

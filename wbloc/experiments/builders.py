@@ -170,13 +170,10 @@ def link_distances(model: Panda) -> LinkDistances:
                      ("numpy", "scipy", "trimesh"))
 
         def build() -> dict[str, np.ndarray]:
-            d = compute_link_distances(model)
-            return {"values": d.values, "offset": d.offset, "shape": d.shape, "lower": d.lower,
-                    "spacing": np.array(d.spacing), "reach": np.array(d.reach)}
+            return {k: np.asarray(v) for k, v in compute_link_distances(model)._asdict().items()}
 
-        a = cached_arrays("link-distances", key, build, LinkDistances._fields)
-        _DISTANCES.append(LinkDistances(a["values"], a["offset"], a["shape"], a["lower"], float(a["spacing"]),
-                                        float(a["reach"])))
+        d = LinkDistances(**cached_arrays("link-distances", key, build, LinkDistances._fields))
+        _DISTANCES.append(d._replace(spacing=float(d.spacing), reach=float(d.reach)))
     return _DISTANCES[0]
 
 

@@ -724,7 +724,8 @@ class Scenario(Config):
 
     def with_values(self, values: dict[str, Any]) -> Scenario:
         """The same scenario with dotted keys set (``sensing.stiction``, ``variants.<name>.<key>`` for one
-        variant), validated again; a ScenarioError names the key."""
+        variant), validated again; a ScenarioError names the key it could not set, or the field found
+        invalid."""
         table = self.to_dict()
         for key, value in values.items():
             try:

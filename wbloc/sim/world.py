@@ -328,9 +328,7 @@ class World(ClientOwner):
 
     def robot_touching(self) -> bool:
         """Whether the robot touches anything after the last physics step: a ball, the floor, itself."""
-        if any(row[8] <= 0.0 or row[9] > 0.0 for row in self._contacts(self.robot_id)):  # distance, normal force
-            return True
-        return any(c.touching for ball in self._soft for c in ball.contacts)
+        return any(c.touching for c in self.contacts(self.robot_id))
 
     def _soft_contacts(self, ball: _SoftBall) -> None:
         """The compliant ball's push on the robot for the coming step: at each link's deepest point,
