@@ -24,6 +24,7 @@ from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.calibration import false_alarms, rate_upper_bound, thresholds
 from wbloc.sensing.clearance import damped_velocity
 from wbloc.sensing.isolation import fit_forces
+from wbloc.sensing.monitor import AVERAGE_S, RETURN_S
 from wbloc.sim import JointSensors, PandaBody, World
 from wbloc.sim.sensors import COULOMB_VELOCITY, dahl_friction
 
@@ -200,11 +201,11 @@ def test_isolation_recovers_a_force_on_a_candidate_point() -> None:
         assert unexplained[0] < 1e-6 * np.linalg.norm(residual)
 
 
-def test_a_press_on_the_floor_is_classified_as_environment() -> None:
-    """Without stiction (with it and the Panda's limits, the second press is isolated off the floor and taken
-    for the object: the hold and its release differ by the friction held, README "Touch as a real Panda")."""
+@pytest.mark.parametrize("stiction", [False, True])
+def test_a_press_on_the_floor_is_classified_as_environment(stiction: bool) -> None:
+    """With or without stiction (with it, the probe's move forward again makes the holds' friction cancel)."""
     s = load_scenario(SCENARIO_DIR / "localization.toml")
-    s = replace(s, world=replace(s.world, budget_s=3.0), sensing=replace(s.sensing, stiction=False))
+    s = replace(s, world=replace(s.world, budget_s=3.0), sensing=replace(s.sensing, stiction=stiction))
     with LocalizationTrial(s, "links5-7", 0, free_motion=True) as trial:
         world, search = trial.world, trial.search
         world.reset_arm(Q_FLOOR)
@@ -216,6 +217,45 @@ def test_a_press_on_the_floor_is_classified_as_environment() -> None:
         assert "floor" in search.others  # the simulator's word, for scoring
         assert search.environment_detections >= 1 and search.touch is None  # the robot's own
         assert trial.detector.detection.kind == "floor" and search.misclassified == 0
+
+
+@pytest.mark.parametrize("return_s", [0.0, RETURN_S])
+def test_the_probe_reaches_both_holds_from_the_same_direction_so_their_friction_cancels(return_s: float) -> None:
+    """The stiction each joint holds (the simulator's Dahl state, read here for the test only) over the
+    probe's two averaging windows, for the first touches of trials 0-3: without the move forward again
+    the free hold's friction is reversed (up to twice the Coulomb level apart); with it, both holds
+    differ by under a tenth of it on every joint that moved."""
+    s = load_scenario(SCENARIO_DIR / "localization.toml")
+    s = replace(s, detector=replace(s.detector, probe_return_s=return_s))
+    coulomb = s.sensing.value("friction_coulomb")
+    worst = []
+    for trial_index in range(4):
+        with LocalizationTrial(s, "links5-7", trial_index) as trial:
+            monitor, sensors = trial.detector.monitor, trial.detector.sensors
+            held, free = [], []
+
+            class Windows:
+                def before_step(self) -> None:
+                    pass
+
+                def after_step(self) -> None:  # runs after the detector's own step: the probe's clock is now's
+                    probe = monitor._probe
+                    if probe is not None:
+                        if probe.settled - AVERAGE_S < probe.elapsed <= probe.settled + 1e-9:
+                            held.append(sensors.friction.copy())
+                        elif probe.elapsed > probe.end - AVERAGE_S:
+                            free.append(sensors.friction.copy())
+
+            trial.world.add_observer(Windows())
+            explore(trial.search, trial.policy)
+            assert trial.search.first_detection is not None
+            moved = np.abs(np.mean(held, axis=0)) > 0.5 * coulomb  # joints whose friction had built up
+            worst.append(np.max(np.abs(np.mean(held, axis=0) - np.mean(free, axis=0))[moved] / coulomb[moved]))
+    print(f"return {return_s} s: largest friction change between the holds / Coulomb level: {np.round(worst, 3)}")
+    if return_s > 0:
+        assert max(worst) < 0.1
+    else:
+        assert min(worst) > 1.0
 
 
 def test_free_exploration_with_the_calibrated_thresholds_gives_no_false_alarm() -> None:
@@ -310,12 +350,13 @@ def test_the_sensors_read_the_gaz_friction_when_sliding_and_hold_it_at_rest(worl
 
 def test_the_default_scenario_without_the_real_arms_effects_reproduces_its_records() -> None:
     """The bundled scenario without the motion limits, stiction, ball friction and self-collision, with the
-    thresholds bundled before them (panda sensing, momentum detection, the compliant ball): every field of
-    stored records, to the bit."""
+    thresholds and the probe bundled before them (panda sensing, momentum detection, the compliant ball):
+    every field of stored records, to the bit."""
     s = load_scenario(SCENARIO_DIR / "localization.toml")
     s = replace(s, robot=replace(s.robot, limits="none", self_collision=False),
                 sensing=replace(s.sensing, stiction=False), ball=replace(s.ball, friction=0.0),
-                detector=replace(s.detector, thresholds=(2.552, 4.614, 3.210, 2.848, 0.894, 0.806, 0.534)))
+                detector=replace(s.detector, thresholds=(2.552, 4.614, 3.210, 2.848, 0.894, 0.806, 0.534),
+                                 probe_return_s=0.0))
     for line in (DATA / "panda_localization.jsonl").read_text().splitlines():  # records of schema 1
         earlier = upgrade_record(json.loads(line), schema=1)
         now = run_trial(s, earlier["variant"], earlier["trial"]).to_dict()

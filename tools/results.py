@@ -15,6 +15,7 @@ its duration, the commit and the date into ``docs/results/runs.json``. ``readme`
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime
 import hashlib
 import json
@@ -61,6 +62,8 @@ RUNS: dict[str, Run] = {
     "no-limits": Run(("run", *_OFF, "--set", "robot.limits=none", "--out", "{out}")),
     "all-off": Run(("run", *_OFF, "--set", "sensing.stiction=false", "--set", "ball.friction=0", "--set",
                     "robot.self_collision=false", "--set", "robot.limits=none", "--out", "{out}")),
+    "franka": Run(("run", "--variant", "links5-7", "--variant", "ee", "--trials", "50", "--set",
+                   'detector.thresholds="franka"', "--out", "{out}")),
     "sweep-x": Run(("sweep", "scenarios/planar_x.toml", "--param", "field.sigma=0.005,0.01,0.015,0.02,0.03",
                     "--param", "field.alpha=0.0005,0.00125,0.005", "--pair", "single,active", "--pair",
                     "single,passive", "--step", "800", "--trials", "20", "--variant", "single", "--variant",
@@ -72,8 +75,7 @@ RUNS: dict[str, Run] = {
                        "links5-7,link7", "--trials", "10", "--variant", "ee", "--variant", "link7", "--variant",
                        "links5-7", "--out", "{out}"), "sweep",
                       {"sweep-cube-links5-7-link7.png": "map-links5-7-link7-1500.png"}),
-    "calibration": Run(("calibrate", "--runs", "20", "--held-out", "31", "--seconds", "120", "--out", "{out}"),
-                       "calibrate"),
+    "calibration": Run(("calibrate", "--out", "{out}"), "calibrate"),
     "bench": Run(("bench", "--repeats", "5", "--json"), "bench"),
     "bench-realtime": Run(("bench", "--realtime", "30", "--repeats", "3", "--json"), "bench"),
 }
@@ -119,8 +121,14 @@ def collect(name: str, out: Path, results: Path, seconds: float, command: str) -
     if run.kind == "run":
         from wbloc import RunDir
 
-        first = [r for r in RunDir(out).latest() if r.trial == 0]
+        latest = RunDir(out).latest()
+        first = [r for r in latest if r.trial == 0]
         (keep / "trial0.jsonl").write_text("".join(json.dumps(r.to_dict()) + "\n" for r in first))
+        with open(keep / "trials.csv", "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(TRIAL_FIELDS)
+            writer.writerows([getattr(r, k) for k in TRIAL_FIELDS]
+                             for r in sorted(latest, key=lambda r: (r.variant, r.trial)))
         digest = hashlib.sha256((out / "trials.jsonl").read_bytes()).hexdigest()
     for target, source in run.figures.items():
         shutil.copy(out / source, results.parent / target)
@@ -293,9 +301,53 @@ def effects_table(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + _source(results, *EFFECTS)
 
 
+#: The fields of every trial that ``trials.csv`` keeps (for paired comparisons between stored runs).
+TRIAL_FIELDS = ("variant", "trial", "found", "time_s", "force_at_detection_n", "peak_force_n", "link_correct",
+                "contact_point_error_m")
+
+
+def _trials(results: Path, name: str) -> dict[tuple[str, int], dict]:
+    with open(results / name / "trials.csv", newline="") as f:
+        return {(r["variant"], int(r["trial"])): r for r in csv.DictReader(f)}
+
+
+def _paired(results: Path, name: str, other: str, variant: str, key: str) -> str:
+    """The median paired difference ``name`` - ``other`` of a field over the trials both found, with the
+    Wilcoxon signed-rank p."""
+    from scipy.stats import wilcoxon
+
+    a, b = _trials(results, name), _trials(results, other)
+    pairs = [(float(a[k][key]), float(b[k][key])) for k in a if k[0] == variant and k in b
+             and a[k][key] not in ("", "None") and b[k][key] not in ("", "None")]
+    diff = [x - y for x, y in pairs]
+    p = float(wilcoxon(diff).pvalue) if any(diff) else 1.0
+    return f"{sorted(diff)[len(diff) // 2]:+.2f} ({len(diff)} pairs, p {_p(p)})"
+
+
+def franka_table(results: Path) -> str:
+    """The default thresholds against Franka's (the same trials): what the robot senses, and paired changes."""
+    rows = ["| variant, thresholds | found | KM median s | link right | contact point mm (p90) | delay ms "
+            "| force at detection N (p95) | peak force N (p95) | false alarms |", "|" + "---|" * 9]
+    for name, label in (("localization", "calibrated"), ("franka", "franka")):
+        variants = _load(results, name)["variants"]
+        for v in ("links5-7", "ee"):
+            e = variants[v]
+            rows.append(
+                f"| {v}, {label} | {e['found']}/{e['trials']} | {_f(e['km_median_time_s'], 2)} "
+                f"| {_f(e['link_accuracy'] and 100 * e['link_accuracy'], 0)} % "
+                f"| {_mm(e['contact_point_error_m_median'])} ({_mm(e['contact_point_error_m_p90'])}) "
+                f"| {_f(e['detection_delay_s_median'] and 1000 * e['detection_delay_s_median'], 1)} "
+                f"| {_f(e['force_at_detection_n_median'], 1)} ({_f(e['force_at_detection_n_p95'], 1)}) "
+                f"| {_f(e['peak_force_n_median'], 1)} ({_f(e['peak_force_n_p95'], 1)}) | {_rate(e)} |")
+    rows += ["", "| paired, franka - calibrated (trials both found) | time to touch s, median | force at detection N, "
+             "median |", "|---|---|---|"]
+    rows += [f"| {v} | {_paired(results, 'franka', 'localization', v, 'time_s')} "
+             f"| {_paired(results, 'franka', 'localization', v, 'force_at_detection_n')} |" for v in ("links5-7", "ee")]
+    return "\n".join(rows) + "\n\n" + _source(results, "localization", "franka")
+
+
 def sweep_table(results: Path, name: str) -> str:
     """Each paired difference over the sweep's grid: rows the first parameter, columns the second."""
-    import csv
     import io
 
     spec = _load(results, name, "sweep.json")
@@ -391,6 +443,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "localization": lambda r: localization_table(r),
     "belief": belief_table,
     "effects": effects_table,
+    "franka": franka_table,
     "calibration": calibration_table,
     "sweep-x": lambda r: sweep_table(r, "sweep-x"),
     "sweep-cube": lambda r: sweep_table(r, "sweep-cube"),

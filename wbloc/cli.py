@@ -518,12 +518,14 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
                      help="localization scenario (default: the built-in one); its sensing and detector gain")
     cal.add_argument("--variant", help="whose exploration (default: the first variant)")
-    cal.add_argument("--runs", type=int, default=20, help="calibration runs (trials 0..runs-1; default 20)")
-    cal.add_argument("--held-out", type=int, default=10, help="runs that check the thresholds (default 10)")
-    cal.add_argument("--seconds", type=float, default=60.0, help="robot time per run [s] (default 60)")
+    cal.add_argument("--runs", type=int, default=40, help="calibration runs (0..runs-1; default 40)")
+    cal.add_argument("--held-out", type=int, default=110,
+                     help="runs that check the thresholds (default 110: 3.7 h at 120 s, so that no false alarm "
+                          "bounds the rate below 1 per hour at 95 %%)")
+    cal.add_argument("--seconds", type=float, default=120.0, help="robot time per run [s] (default 120)")
     cal.add_argument("--rate", type=float, default=0.0,
                      help="false alarms per hour of motion allowed on the calibration runs (default 0)")
-    cal.add_argument("--margin", type=float, default=1.2, help="thresholds = margin x that level (default 1.2)")
+    cal.add_argument("--margin", type=float, default=1.5, help="thresholds = margin x that level (default 1.5)")
     cal.add_argument("--workers", type=int, help=workers_help + ")")
     cal.add_argument("--out", help="output directory (default: runs/<scenario name>-calibration)")
     cal.add_argument("--quiet", action="store_true", help="no progress bar")

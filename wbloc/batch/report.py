@@ -163,7 +163,31 @@ def _belief_markdown(s: dict) -> list[str]:
             "90th percentile; calibration: the fraction of trials whose true centre lies in the final 95 % "
             "region (of how many); the prior mass free space removed before the first touch (median).", "",
             "| variant | localized | median | median of localized | touches | after first touch [s] | error | "
-            "calibration | swept before touch |", "|---|---|---|---|---|---|---|---|---|", *rows, ""]
+            "calibration | swept before touch |", "|---|---|---|---|---|---|---|---|---|", *rows, "",
+            *_coverage_markdown(s)]
+
+
+def _share(share: dict) -> str:
+    """A share of trials as 'rate [low, high] (k/n)'."""
+    if share["rate"] is None:
+        return "-"
+    low, high = share["ci"]
+    return f"{100 * share['rate']:.0f} % [{100 * low:.0f}, {100 * high:.0f}] ({share['count']}/{share['of']})"
+
+
+def _coverage_markdown(s: dict) -> list[str]:
+    """Over the localized trials: the coverage of the belief's credible regions and the wrong claims."""
+    believed = [(n, v) for n, v in s["variants"].items() if "coverage" in v]
+    if not believed:
+        return []
+    levels = list(believed[0][1]["coverage"])
+    return ["Over the localized trials: the share whose true centre lies in the belief's credible ball at each level "
+            "(calibrated: the level itself), and the claims whose centre error exceeds the tolerance, with 95 % "
+            "Wilson intervals; effective samples: Kish's, of the particles at the claim (median).", "",
+            "| variant | " + " | ".join(f"coverage {100 * float(x):g} %" for x in levels) + " | wrong | "
+            "effective samples |", "|" + "---|" * (len(levels) + 3),
+            *(f"| {n} | " + " | ".join(_share(v["coverage"][x]) for x in levels) + f" | {_share(v['wrong_localizations'])} "
+              f"| {_num(v['effective_samples_median'], 0)} |" for n, v in believed), ""]
 
 
 def _mm(v: float | None) -> str:
@@ -272,7 +296,8 @@ def _localization_text(scenario: Scenario, out: str, s: dict, written: list[str]
                          f"{km_median(v['km_time_localized_s_median'], v['km_time_localized_ci'], budget)} s"
                          f" (Kaplan-Meier), {_num(after)} s from the first touch (median of localized), "
                          f"{_num(v['touches_median'], 0)} touches; "
-                         f"truth in the 95 % region {_num(v['calibration'])}")
+                         f"truth in the 95 % region {_num(v['calibration'])}; of the localized, wrong "
+                         f"{_share(v['wrong_localizations'])}")
     lines.append(_figures_line(out, written))
     return "\n".join(lines)
 

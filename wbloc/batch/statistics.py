@@ -293,6 +293,14 @@ def _trial_durations(
     return durations, observed
 
 
+def proportion_interval(k: int, n: int) -> list[float] | None:
+    """The 95 % Wilson score interval of a proportion k / n (None when n is 0)."""
+    if not n:
+        return None
+    wilson = stats.binomtest(k, n).proportion_ci(CONFIDENCE, method="wilson")
+    return _json_ci((wilson.low, wilson.high))
+
+
 def summarize(
     found: Sequence[bool], time_s: Sequence[float | None], budget_s: float, seed: int
 ) -> dict[str, Any]:
@@ -311,15 +319,11 @@ def summarize(
     n, k = int(observed.size), int(np.count_nonzero(observed))
     hits = durations[observed]
     km = kaplan_meier(durations, observed)
-    success_ci = None
-    if n:
-        wilson = stats.binomtest(k, n).proportion_ci(CONFIDENCE, method="wilson")
-        success_ci = _json_ci((wilson.low, wilson.high))
     return {
         "trials": n,
         "found": k,
         "success_rate": k / n if n else None,
-        "success_rate_ci": success_ci,
+        "success_rate_ci": proportion_interval(k, n),
         "km_median_time_s": km.median(),
         "km_median_time_ci": list(km.median_interval()) if n else None,
         "median_time_s_of_found": float(np.median(hits)) if k else None,

@@ -121,7 +121,7 @@ def localization_summary(scenario: Scenario, records: list[Record]) -> dict:
             "detection_delay_s_max": float(max(delays)) if delays else None,
             "other_collisions": dict(Counter(c for r in rows for c in r.other_collisions)),
             **_sensing_summary(rows),
-            **_belief_summary(rows, budget, scenario.run.seed),
+            **_belief_summary(rows, budget, scenario.run.seed, scenario.belief.tolerance_m),
         })
         out["variants"][v.name] = entry
     out["logrank_vs_first"] = stats.compare(groups, budget)
@@ -129,11 +129,17 @@ def localization_summary(scenario: Scenario, records: list[Record]) -> dict:
     return out
 
 
-def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int) -> dict:
+#: The levels at which the summary reports the belief's coverage.
+COVERAGE_LEVELS = (0.5, 0.8, 0.9, 0.95)
+
+
+def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, tolerance: float) -> dict:
     """With a belief over the ball's centre: time to localize (the Kaplan-Meier median and its interval,
     the rest censored at the budget; the median over localized trials and its CI), touches, time from the
     first touch to localized, calibration (the truth inside the 95 % credible region), prior mass removed by
-    free space before the first touch. Empty without a belief."""
+    free space before the first touch; over the localized trials, the coverage at each of COVERAGE_LEVELS
+    (the share whose truth_level is within it) and the wrong localizations (centre error above
+    ``tolerance`` [m]), each with its 95 % Wilson interval. Empty without a belief."""
     believed = [r for r in rows if r.belief_mass_swept is not None]
     if not believed:
         return {}
@@ -141,6 +147,10 @@ def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int) ->
     times = stats.summarize(localized, [r.time_localized_s for r in believed], budget, seed=seed)
     judged = [r.truth_in_credible for r in believed if r.truth_in_credible is not None]
     after_touch = [r.time_localized_s - r.time_s for r in believed if r.time_localized_s is not None]
+    claims = [r for r in believed if r.time_localized_s is not None]
+    levels = [r.truth_level for r in claims if r.truth_level is not None]
+    claimed = [r.estimate_error_m for r in claims if r.estimate_error_m is not None]
+    samples = [r.effective_samples for r in claims if r.effective_samples is not None]
     return {
         "localized": int(sum(localized)),
         "localized_rate": float(np.mean(localized)),
@@ -153,7 +163,15 @@ def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int) ->
         "calibration": float(np.mean(judged)) if judged else None,
         "calibration_trials": len(judged),
         "belief_mass_swept_median": float(np.median([r.belief_mass_swept for r in believed])),
+        "coverage": {f"{level:g}": _share(sum(t <= level for t in levels), len(levels)) for level in COVERAGE_LEVELS},
+        "wrong_localizations": _share(sum(e > tolerance for e in claimed), len(claimed)),
+        "effective_samples_median": float(np.median(samples)) if samples else None,
     }
+
+
+def _share(k: int, n: int) -> dict:
+    """k of n, their share and its 95 % Wilson interval."""
+    return {"count": int(k), "of": int(n), "rate": k / n if n else None, "ci": stats.proportion_interval(k, n)}
 
 
 def _quantiles(values: list[float], name: str, qs: tuple[int, ...]) -> dict:

@@ -93,7 +93,7 @@ def make_detector(world: World, scenario: Scenario, ball_id: int, seed: int, mod
     limits = world.generator.limits if world.generator is not None else None  # the robot knows its own
     monitor = ContactMonitor(MomentumObserver(model, config.gain, world.dt_physics, world.gravity),
                              config.threshold_values(), builders.contact_isolator(model),
-                             builders.scene_knowledge(model, clearance), limits)
+                             builders.scene_knowledge(model, clearance), limits, config.probe_return_s)
     return ProprioceptiveDetector(world, sensors, monitor, ball_id)
 
 
@@ -575,7 +575,9 @@ class LocalizationTrial:
             belief=tracker.arrays() if tracker is not None else None,
             peak_acceleration_ratio=float(self.meter.peak[0]), peak_jerk_ratio=float(self.meter.peak[1]),
             peak_torque_rate_ratio=float(self.meter.peak[2]),
-            stop_distance_m=self._stop_distance(truth) if truth is not None else None)
+            stop_distance_m=self._stop_distance(truth) if truth is not None else None,
+            truth_level=belief.truth_level(self.centre) if credible is not None else None,
+            effective_samples=belief.effective_samples if credible is not None else None)
 
     def _stop_distance(self, truth: Touch) -> float | None:
         """How far [m] the touched point of the robot moved from the threshold crossing until the robot held

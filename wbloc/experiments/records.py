@@ -108,7 +108,9 @@ class LocalizationRecord(TrialRecord):
     ``tolerance_m`` (None if not reached); touches (on the ball),
     credible_radius_m [m] (at the end), truth_in_credible (the true centre inside
     that radius), belief_mass_swept (the prior mass free space removed before the
-    first touch).
+    first touch), truth_level (the share of the belief nearer its mean than the
+    true centre, at the end: uniform on [0, 1] when the belief is calibrated),
+    effective_samples (Kish's, of its particles at the end).
     peak_acceleration_ratio, peak_jerk_ratio, peak_torque_rate_ratio: the largest
     |q_ddot_j| / a_max_j, |jerk_j| / j_max_j and |tau_dot_j| / tau_dot_max over the
     joints and the physics steps outside contact with the ball, from the simulated
@@ -165,6 +167,8 @@ class LocalizationRecord(TrialRecord):
     peak_jerk_ratio: float | None = None
     peak_torque_rate_ratio: float | None = None
     stop_distance_m: float | None = None
+    truth_level: float | None = bounded(None, ge=0, le=1)
+    effective_samples: float | None = bounded(None, ge=0)
     curve: np.ndarray | None = _array()
     path: np.ndarray | None = _array()
     image: np.ndarray | None = _array()

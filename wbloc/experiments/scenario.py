@@ -34,6 +34,7 @@ from wbloc.hedac import targets
 from wbloc.hedac.field import eps_from_sigma, explicit_substeps, footprint_radius_cells
 from wbloc.hedac.grid import Box
 from wbloc.robots import panda_identified
+from wbloc.sensing.monitor import RETURN_S
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "localization.toml"
@@ -245,13 +246,16 @@ class DetectorConfig(Config):
     output of ``wbloc calibrate`` for the default scenario, docs/calibration.json),
     ``franka`` (Franka's default collision thresholds), or one value or 7; gain
     [1/s]: the momentum observer's K_O; noise_std [N m]: the ``torque`` detector's
-    sensor noise (the ``momentum`` detector's is in ``[sensing]``).
+    sensor noise (the ``momentum`` detector's is in ``[sensing]``); probe_return_s
+    [s]: the touch-and-release probe's move forward again before its free hold,
+    so that stiction cancels (``wbloc.sensing.monitor``; 0: the earlier probe).
     """
 
     kind: Literal["momentum", "contact", "torque"] = "momentum"
     thresholds: Literal["calibrated", "franka"] | tuple[float, ...] = bounded("calibrated", gt=0, le=MAX_THRESHOLD)
     gain: float = bounded(100.0, gt=0, le=1e5)
     noise_std: float = bounded(0.0, ge=0, le=1e3)
+    probe_return_s: float = bounded(RETURN_S, ge=0, le=1.0)
 
     def check(self) -> None:
         if isinstance(self.thresholds, tuple):

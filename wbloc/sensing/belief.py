@@ -520,6 +520,18 @@ class Belief:
         w = weights[held] / weights.sum()
         return float(-np.sum(w * log(w / self._cell_volume[held])))
 
+    def truth_level(self, centre: np.ndarray) -> float:
+        """The share of the belief nearer its mean than ``centre``: the smallest level whose credible ball
+        about the mean holds ``centre`` (uniform on [0, 1] over trials when the belief is calibrated)."""
+        radii = np.linalg.norm(self.points - self.mean, axis=1)
+        return min(1.0, float(np.sum(self.weights[radii < distance(centre, self.mean)]) / np.sum(self.weights)))
+
+    @property
+    def effective_samples(self) -> float:
+        """Kish's effective sample size of the weights, (sum w)^2 / sum w^2 (the cells' before the first touch)."""
+        w = self.weights
+        return float(np.sum(w) ** 2 / np.sum(w * w))
+
     def contains(self, centre: np.ndarray, level: float = 0.95) -> bool:
         """Whether ``centre`` lies in the ``level`` credible ball about the mean."""
         return bool(distance(centre, self.mean) <= self.credible_radius(level))

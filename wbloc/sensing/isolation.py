@@ -5,7 +5,8 @@ on a link's surface, J_p the linear Jacobian at p and f the force on the robot, 
 cone about the surface's inward normal. As in the contact particle filter (Manuelli and Tedrake,
 IROS 2016), candidate points on the links' collision surfaces are scored by the best such f
 (least squares, then projected onto the cone and rescaled) and the best fit is refined among the
-denser candidates near the few best. The candidates are area-uniform samples of the convex hulls
+denser candidates near the few best, and near the best few of every other link that fits almost as
+well (a coarse sample can miss a link's best spot by more than the links' fits differ). The candidates are area-uniform samples of the convex hulls
 of the links' collision meshes, the shapes the simulated robot collides with.
 """
 
@@ -126,13 +127,14 @@ class ContactIsolator:
 
     model: the robot's model (kinematics); coarse, fine: candidate points on its collision shapes
     (:func:`surface_points`); refine_near [m]: the fine candidates considered lie this close to one
-    of the ``keep`` best coarse ones; friction: the cone's coefficient.
+    of the ``keep`` best coarse ones, or of the ``keep`` best of a link whose best coarse misfit is
+    within ``link_factor`` times the best; friction: the cone's coefficient.
     """
 
     def __init__(self, model: Panda, coarse: SurfacePoints, fine: SurfacePoints, refine_near: float = 0.03,
-                 keep: int = 4, friction: float = FRICTION) -> None:
+                 keep: int = 4, friction: float = FRICTION, link_factor: float = 8.0) -> None:
         self.model, self.coarse, self.fine = model, coarse, fine
-        self.refine_near, self.keep, self.friction = refine_near, keep, friction
+        self.refine_near, self.keep, self.friction, self.link_factor = refine_near, keep, friction, link_factor
         self._near = _neighbours(coarse, fine, refine_near)
 
     @classmethod
@@ -145,8 +147,12 @@ class ContactIsolator:
         q, residual = np.asarray(q, dtype=float), np.asarray(residual, dtype=float)
         world, normals, jp = _to_world(self.model, q, self.coarse)
         _, error = fit_forces(jp, normals, residual, self.friction)
-        best = np.argsort(error)[: self.keep]
-        idx = np.unique(np.concatenate([self._near[b] for b in best]))
+        order = np.argsort(error, kind="stable")
+        best = order[: self.keep]
+        links = self.coarse.link[order]
+        close = error[order] <= self.link_factor * error[best[0]]
+        others = [order[(links == link) & close][: self.keep] for link in np.unique(links[close])]
+        idx = np.unique(np.concatenate([self._near[b] for b in np.concatenate([best, *others])]))
         f_world, f_normals, f_jp = _to_world(self.model, q, self.fine, idx)
         force, f_error = fit_forces(f_jp, f_normals, residual, self.friction)
         k = int(np.argmin(f_error))

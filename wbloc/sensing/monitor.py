@@ -10,6 +10,13 @@ and holds still again (r_0, likewise). The contact
 residual r_1 - r_0 (friction, gravity model error and sensor bias cancel) is isolated
 (:mod:`wbloc.sensing.isolation`) at the contact posture and classified by what the robot knows of
 its scene. A probe whose contact residual stays below the thresholds was no contact and is dropped.
+
+A joint at rest holds a friction torque that depends on the way it came to rest (stiction): the hold in
+contact follows a forward motion and the free hold a backward one, so their friction differs by up to
+twice its Coulomb level. With a ``return_s`` > 0 the back-off ends with a short move forward again, along
+the approach and short of the contact, so that both holds are reached from the same direction and
+their friction cancels as the rest does (the unidirectional approach of backlash and hysteresis
+compensation); the robot needs no model of its friction for it.
 The monitor then re-arms once every |r_j| is back below its threshold.
 """
 
@@ -29,6 +36,11 @@ from wbloc.sensing.scene import ContactKind, SceneKnowledge
 SETTLE_S, RETRACT_S, REST_S, AVERAGE_S = 0.10, 0.10, 0.10, 0.05
 #: The back-off's joint velocity, as a fraction of the velocity before the contact (reversed).
 RETRACT_FRACTION = 0.5
+#: The move forward again after the back-off [s], short of the contact. With it, every joint that moved in the
+#: approach backs off and moves forward again at its back-off speed, or RETURN_SPEED [rad/s] if that is more, so
+#: that even a slow joint travels several mrad each way (past its friction's presliding range) and every joint
+#: ends back from where it touched.
+RETURN_S, RETURN_SPEED = 0.04, 0.15
 
 
 class Detection(NamedTuple):
@@ -44,15 +56,21 @@ class Detection(NamedTuple):
 class _Probe:
     """A touch-and-release in progress: the phase, its samples, what was measured."""
 
-    def __init__(self, time_s: float, approach: np.ndarray, dt: float, limits: MotionLimits | None) -> None:
+    def __init__(self, time_s: float, approach: np.ndarray, dt: float, limits: MotionLimits | None,
+                 return_s: float = 0.0) -> None:
         self.time_s, self.dt = time_s, dt
-        self.retract = -RETRACT_FRACTION * approach
-        stop, rest = (0.0, 0.0) if limits is None else \
-            (limits.stop_time(approach, dt), limits.stop_time(self.retract, dt))
-        #: The ends of the phases [s]: hold in contact, back off, hold free.
+        self.forward = RETRACT_FRACTION * approach
+        if return_s > 0:
+            self.forward = np.sign(approach) * np.maximum(np.abs(self.forward), RETURN_SPEED)
+        self.retract = -self.forward
+        stop, back, forward = (0.0, 0.0, 0.0) if limits is None else \
+            (limits.stop_time(approach, dt), limits.stop_time(self.retract, dt), limits.stop_time(self.forward, dt))
+        #: The ends of the phases [s]: hold in contact, back off, move forward again (none when
+        #: ``return_s`` is 0; it begins with the back-off's stop), hold free.
         self.settled = stop + SETTLE_S
         self.released = self.settled + RETRACT_S + stop
-        self.end = self.released + rest + REST_S
+        self.returned = self.released + (back + return_s if return_s > 0 else 0.0)
+        self.end = self.returned + (forward if return_s > 0 else back) + REST_S
         self.elapsed = 0.0
         self.q_contact: np.ndarray | None = None
         self.held: list[np.ndarray] = []  # residuals averaged in contact
@@ -73,20 +91,24 @@ class _Probe:
 
     def command(self) -> np.ndarray:
         """The joint velocity the robot holds in the current phase [rad/s]."""
-        retracting = self.settled <= self.elapsed < self.released
-        return self.retract if retracting else np.zeros_like(self.retract)
+        t = self.elapsed
+        if self.settled <= t < self.released:
+            return self.retract
+        return self.forward if self.released <= t < self.returned else np.zeros_like(self.retract)
 
 
 class ContactMonitor:
     """Detection, probing, isolation and classification from (tau, q, q_dot) samples.
 
     thresholds (7,) [N m] on |r_j|; the observer's sample time is the monitor's. limits: the robot's
-    rate limits, which its stops and back-offs keep (None: it stops within a sample).
+    rate limits, which its stops and back-offs keep (None: it stops within a sample). return_s [s]: the
+    probe's move forward again before the free hold (0: none).
     """
 
     def __init__(self, observer: MomentumObserver, thresholds: np.ndarray, isolator: ContactIsolator,
-                 scene: SceneKnowledge, limits: MotionLimits | None = None) -> None:
+                 scene: SceneKnowledge, limits: MotionLimits | None = None, return_s: float = 0.0) -> None:
         self.observer, self.isolator, self.scene, self.limits = observer, isolator, scene, limits
+        self.return_s = return_s
         self.thresholds = np.asarray(thresholds, dtype=float)
         self._probe: _Probe | None = None
         self._armed = True
@@ -122,7 +144,8 @@ class ContactMonitor:
         probe = self._probe
         if probe is None:
             if self._armed and above:
-                self._probe = _Probe(time_s, np.asarray(self._qd, dtype=float), self.observer.dt, self.limits)
+                self._probe = _Probe(time_s, np.asarray(self._qd, dtype=float), self.observer.dt, self.limits,
+                                     self.return_s)
             self._armed = self._armed or not above
             self._qd = qd
             return None
