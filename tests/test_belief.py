@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -254,3 +256,41 @@ def test_the_cells_tile_the_prior_box_and_the_radius_is_checked(model: Panda) ->
     with pytest.raises(ValueError, match="too small"):
         check_radius(0.015, 0.02)
     check_radius(RADIUS, 0.02)
+
+
+def test_the_earlier_normal_touch_error_reproduces_its_records() -> None:
+    """The bundled scenario with the belief's earlier touch error (normal, std 3.5 mm, outlier 0.12, no
+    offset): trial 0 of both belief variants as stored before the fitted Student-t error (every field)."""
+    s = load_scenario(SCENARIO_DIR / "localization.toml")
+    s = replace(s, belief=replace(s.belief, point_dof=None, point_std_m=0.0035, outlier=0.12, point_offset_m=0.0))
+    for line in (Path(__file__).parent / "data" / "belief_normal_trial0.jsonl").read_text().splitlines():
+        stored = json.loads(line)
+        assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored
+
+
+@pytest.mark.parametrize("dof", [None, 1.4, 5.0])
+def test_the_touch_density_integrates_to_one_and_its_radial_draws_follow_it(model: Panda, dof: float | None) -> None:
+    """Normal or Student-t radial error, with an offset: the touch density over centres integrates to 1
+    (on a spherical grid about the touch), the proposal's radial draws follow its radial law (KS test), and
+    the t error keeps more density at 15 mm off than the normal of the same scale."""
+    from scipy import stats
+
+    belief = _belief(model, point_std=0.002, point_dof=dof, point_offset=-0.001)
+    point, normal = np.array([0.5, 0.0, 0.35]), np.array([0.0, 0.0, 1.0])
+    r = np.linspace(1e-4, 0.2, 4000)
+    cos = np.linspace(-1.0, 1.0, 801)
+    rr, cc = np.meshgrid(r, cos, indexing="ij")
+    centres = point + np.stack([rr * np.sqrt(1 - cc**2), np.zeros_like(rr), rr * cc], axis=-1).reshape(-1, 3)
+    density = belief.touch_density(centres, point, normal).reshape(rr.shape)
+    total = np.trapezoid(np.trapezoid(density * 2 * np.pi * rr**2, cos, axis=1), r)  # symmetric about the normal
+    assert total == pytest.approx(1.0, abs=0.02 if dof == 1.4 else 0.005)  # t(1.4): tails beyond 0.2 m
+    z = (belief._radial_draws(4000) - RADIUS + 0.001) / 0.002
+    law = stats.norm if dof is None else stats.t(dof)
+    assert stats.kstest(z, law.cdf).pvalue > 0.01
+    if dof is not None:
+        far = point + (RADIUS - 0.001 + 0.015) * normal
+        near = point + (RADIUS - 0.001) * normal
+        t_ratio = (belief.touch_density(far[None], point, normal) / belief.touch_density(near[None], point, normal))[0]
+        gauss = _belief(model, point_std=0.002, point_offset=-0.001)
+        g_ratio = (gauss.touch_density(far[None], point, normal) / gauss.touch_density(near[None], point, normal))[0]
+        assert t_ratio > 1e3 * g_ratio

@@ -260,8 +260,8 @@ def test_the_probe_reaches_both_holds_from_the_same_direction_so_their_friction_
 
 def test_free_exploration_with_the_calibrated_thresholds_gives_no_false_alarm() -> None:
     """60 s of free motion (a trial outside the calibration runs) under the bundled scenario's thresholds: no
-    false detection. The thresholds are crossed out of sample (docs/limits.md: 446 per hour held out); the
-    touch-and-release finds no contact held and drops each crossing."""
+    false detection (docs/limits.md: none in 3.6 h held out); a crossing would be dropped by the
+    touch-and-release, which finds no contact held."""
     s = load_scenario(SCENARIO_DIR / "localization.toml")
     s = replace(s, world=replace(s.world, budget_s=60.0))
     with LocalizationTrial(s, "links5-7", 37, free_motion=True) as trial:

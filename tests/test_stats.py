@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -379,7 +380,6 @@ def _km_cell(median: float | None, low: float | None, high: float | None, budget
 def test_console_summary_md_and_json_show_the_same_km_medians() -> None:
     """Synthetic censored records through the run's summary, summary.md and console text: each median of time to
     touch and to localize, and its interval, equals the independent product limit in all three."""
-    from pathlib import Path
 
     from wbloc.batch import report, summaries
     from wbloc.experiments import SCENARIO_DIR, load_scenario, record_from_dict
@@ -415,3 +415,35 @@ def test_console_summary_md_and_json_show_the_same_km_medians() -> None:
             assert row.split(" | ")[2] == _km_cell(*localize, budget)
             assert any(f"median {_km_cell(*localize, budget)} s" in line for line in console)
     assert s["variants"]["random"]["median_time_s_of_found"] < s["variants"]["random"]["km_median_time_s"]
+
+
+def test_the_belief_s_coverage_and_wrong_claims_are_counted_over_localized_trials_with_wilson_intervals() -> None:
+    """Synthetic belief records: uniform truth levels (a calibrated belief) on the localized trials, some with
+    errors beyond the tolerance, and unlocalized trials whose levels must not count. The summary's coverage
+    at each level is the share of localized trials at or below it, with scipy's Wilson interval; the
+    calibration figure draws it."""
+    from scipy.stats import binomtest
+
+    from wbloc.batch import figures, summaries
+    from wbloc.experiments import SCENARIO_DIR, load_scenario, record_from_dict
+
+    scenario = load_scenario(SCENARIO_DIR / "localization.toml")
+    template = json.loads((Path(__file__).parent / "data" / "legacy_localization.jsonl").read_text().splitlines()[0])
+    rng = np.random.default_rng(5)
+    levels, errors = rng.uniform(size=60), rng.uniform(0, 0.008, size=60)
+    records = [record_from_dict({**template, "variant": "links5-7-belief", "trial": i, "found": True, "time_s": 1.0,
+                                 "touches": 3, "belief_mass_swept": 0.1, "truth_level": float(levels[i]),
+                                 "estimate_error_m": float(errors[i]), "effective_samples": 100.0 + i,
+                                 "time_localized_s": 5.0 if i < 50 else None}, schema=1) for i in range(60)]
+    v = summaries.summarize(scenario, records)["variants"]["links5-7-belief"]
+    claimed = levels[:50]
+    for level, share in v["coverage"].items():
+        k = int(np.count_nonzero(claimed <= float(level)))
+        ci = binomtest(k, 50).proportion_ci(0.95, method="wilson")
+        assert (share["count"], share["of"]) == (k, 50) and share["ci"] == pytest.approx([ci.low, ci.high])
+    wrong = int(np.count_nonzero(errors[:50] > scenario.belief.tolerance_m))
+    assert v["wrong_localizations"]["count"] == wrong and v["wrong_localizations"]["of"] == 50
+    assert v["effective_samples_median"] == pytest.approx(np.median(100.0 + np.arange(50)))
+    fig = figures.belief_calibration(records, ["links5-7-belief"])
+    curve = fig.axes[0].lines[1].get_ydata()
+    assert curve[50] == pytest.approx(np.mean(claimed <= 0.5)) and curve[-1] == 1.0

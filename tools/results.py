@@ -267,7 +267,8 @@ def belief_table(results: Path, name: str = "localization") -> str:
     budget = s["budget_s"]
     rows = ["| variant | first touch, KM median [95 %] | localized to "
             f"{s['belief_tolerance_m'] * 1000:g} mm | time to localize, KM median [95 %] | of localized | touches "
-            "| centre error mm (p90) | truth in the 95 % region |", "|---|---|---|---|---|---|---|---|"]
+            "| centre error mm (p90) | truth in the 95 % region | of the localized: coverage at 50 / 80 / 90 / 95 % "
+            "| wrong (error > tolerance) [95 %] |", "|" + "---|" * 10]
     for v, e in s["variants"].items():
         if "localized" not in e:
             continue
@@ -276,8 +277,19 @@ def belief_table(results: Path, name: str = "localization") -> str:
             f"| {_km(e['km_time_localized_s_median'], e['km_time_localized_ci'], budget)} "
             f"| {_f(e['time_localized_s_median_of_localized'], 2)} | {_f(e['touches_median'], 0)} "
             f"| {_mm(e['estimate_error_m_median'])} ({_mm(e['estimate_error_m_p90'])}) "
-            f"| {_f(e['calibration'] and 100 * e['calibration'], 0)} % |")
+            f"| {_f(e['calibration'] and 100 * e['calibration'], 0)} % "
+            f"| {' / '.join(_share(c) for c in e['coverage'].values())} "
+            f"| {_wrong(e['wrong_localizations'])} |")
     return "\n".join(rows) + "\n\n" + _source(results, name)
+
+
+def _share(share: dict) -> str:
+    return "-" if share["rate"] is None else f"{100 * share['rate']:.0f} %"
+
+
+def _wrong(share: dict) -> str:
+    ci = share["ci"] and [100 * x for x in share["ci"]]
+    return f"{share['count']}/{share['of']} ({_share(share)}, {_interval(ci, 0)} %)"
 
 
 EFFECTS = {"localization": "all on (default)", "no-stiction": "stiction off", "no-ball-friction": "ball friction off",

@@ -487,6 +487,34 @@ def predicted_touch(curves: dict[str, np.ndarray], summary: dict, variants: list
     return fig
 
 
+@_styled
+def belief_calibration(records: list[Record], variants: list[str]) -> Figure:
+    """Observed against nominal coverage of the belief's credible balls, over each variant's localized
+    trials: at level p, the share of trials whose ``truth_level`` is at most p (the diagonal: calibrated;
+    below it: over-confident), with the 95 % Wilson band."""
+    from wbloc.batch.statistics import proportion_interval
+
+    fig, ax = _axes((4.0, 3.6))
+    nominal = np.linspace(0.0, 1.0, 101)
+    ax.plot([0, 1], [0, 1], color="0.5", lw=0.8, ls=":", label="calibrated")
+    for name in variants:
+        levels = np.array([r.truth_level for r in records if r.variant == name and r.ok
+                           and getattr(r, "time_localized_s", None) is not None and r.truth_level is not None])
+        if not len(levels):
+            continue
+        counts = [int(np.count_nonzero(levels <= p)) for p in nominal]
+        band = np.array([proportion_interval(k, len(levels)) for k in counts], dtype=float)
+        (line,) = ax.plot(nominal, np.array(counts) / len(levels), lw=1.3, label=f"{name} ({len(levels)} localized)")
+        ax.fill_between(nominal, band[:, 0], band[:, 1], color=line.get_color(), alpha=0.15, lw=0)
+    ax.set_xlabel("credible level")
+    ax.set_ylabel("share of localized trials with the truth inside")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_title("calibration of the belief at the claim")
+    _legend_below(ax, ncol=1)
+    return fig
+
+
 #: Half-width [m] of the last panel of belief_slices, about the belief's mean.
 ZOOM_M = 0.05
 

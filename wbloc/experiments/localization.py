@@ -490,7 +490,8 @@ class LocalizationTrial:
             belief = Belief(robot, scenario.target_box(), scenario.ball.radius, scenario.grid.grid(),
                             builders.link_distances(robot), miss_probability=b.miss_probability,
                             point_std=b.point_std_m, outlier=b.outlier, particles=b.particles,
-                            rng=trial_stream(self.seed, Stream.BELIEF))
+                            rng=trial_stream(self.seed, Stream.BELIEF), point_dof=b.point_dof,
+                            point_offset=b.point_offset_m)
             localize = tracks and variant.target == "belief"
             field = getattr(self.policy, "field", None) if localize else None
             tracker = BeliefTracker(belief, b, robot, scenario.run.dt, field, localize,

@@ -335,7 +335,9 @@ class BeliefConfig(Config):
     track: keep the belief in every trial (it is kept anyway for variants whose
     ``target = "belief"``); miss_probability: the chance that a touch goes
     unnoticed, by which free space lowers a centre; point_std_m [m], outlier:
-    the touch likelihood's spread and outlier chance; particles: from the first
+    the touch likelihood's spread and outlier chance, point_dof its radial
+    error's Student-t degrees of freedom (absent: normal), point_offset_m [m]
+    the radial error's mean (the ball pressed in); particles: from the first
     touch on; tolerance_m [m]: a belief variant localizes the ball when its 95 %
     credible radius is this small; update_every: control ticks between updates
     of a belief variant's HEDAC target (and checks of the credible radius);
@@ -350,6 +352,8 @@ class BeliefConfig(Config):
     miss_probability: float = bounded(0.05, gt=0, lt=1)
     point_std_m: float = bounded(0.0035, gt=0, le=0.1)
     outlier: float = bounded(0.12, gt=0, lt=1)
+    point_dof: float | None = bounded(None, gt=0.5, le=1000)
+    point_offset_m: float = bounded(0.0, ge=-0.02, le=0.02)
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
     update_every: int = bounded(5, ge=1, le=1000)

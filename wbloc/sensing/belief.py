@@ -317,9 +317,11 @@ class Belief:
 
     def __init__(self, model: Panda, box: Box, radius: float, grid: Grid, distances: LinkDistances, *,
                  miss_probability: float, point_std: float, outlier: float, particles: int,
-                 rng: np.random.Generator, noticed: float = NOTICED_M, direction_kappa: float = 7.5) -> None:
+                 rng: np.random.Generator, noticed: float = NOTICED_M, direction_kappa: float = 7.5,
+                 point_dof: float | None = None, point_offset: float = 0.0) -> None:
         self.model, self.radius, self.grid, self.distances = model, radius, grid, distances
         self.miss_probability, self.point_std, self.outlier = miss_probability, point_std, outlier
+        self.point_dof, self.point_offset = point_dof, point_offset
         self.n_particles, self.rng, self.kappa = particles, rng, direction_kappa
         # a centre this close to a link has the ball pressed into it (less the distance lookup's error)
         self.limit = radius - noticed - 0.5 * math.sqrt(3.0) * distances.spacing
@@ -406,13 +408,24 @@ class Belief:
 
     def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
         """The density of centres (M, 3) [1/m^3] that one correct touch at (point, normal) implies: the
-        centre a radius (+- point_std) out from the point, its direction from the point von Mises-Fisher
-        about the normal."""
+        centre a radius plus ``point_offset`` out from the point, give or take the radial error (normal of std
+        ``point_std``, or Student's t of ``point_dof`` degrees of freedom and scale ``point_std``), its
+        direction from the point von Mises-Fisher about the normal."""
         offset = centres - point
         length = np.maximum(np.linalg.norm(offset, axis=1), 1e-9)
-        radial = exp(-0.5 * ((length - self.radius) / self.point_std) ** 2) / (
-            math.sqrt(2.0 * math.pi) * self.point_std)
+        z = (length - self.radius - self.point_offset) / self.point_std
+        if self.point_dof is None:
+            radial = exp(-0.5 * z**2) / (math.sqrt(2.0 * math.pi) * self.point_std)
+        else:
+            nu = self.point_dof
+            norm_t = math.exp(math.lgamma(0.5 * (nu + 1)) - math.lgamma(0.5 * nu)) / math.sqrt(nu * math.pi)
+            radial = norm_t / self.point_std * (1.0 + z**2 / nu) ** (-0.5 * (nu + 1))
         return radial * vmf_density(matmul(offset, normal) / length, self.kappa) / length**2
+
+    def _radial_draws(self, m: int) -> np.ndarray:
+        """m draws of the distance from a touch's point to the centre [m] (the radial error's law)."""
+        z = self.rng.standard_normal(m) if self.point_dof is None else self.rng.standard_t(self.point_dof, m)
+        return self.radius + self.point_offset + self.point_std * z
 
     def likelihood(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
         """One touch's likelihood of centres (M, 3): the touch density, or with the outlier chance a
@@ -456,7 +469,7 @@ class Belief:
         cell = self.rng.choice(len(self.cells), size=counts[0], p=self.cell_weights)
         parts = [self._cell_lo[cell] + self.rng.random((counts[0], 3)) * (self._cell_hi[cell] - self._cell_lo[cell])]
         for (point, normal), m in zip(shells, counts[1:-1]):
-            radius = self.radius + self.point_std * self.rng.standard_normal(m)
+            radius = self._radial_draws(m)
             parts.append(point + np.abs(radius)[:, None] * sample_vmf(self.rng, normal, self.kappa, m))
         if gauss is not None:
             parts.append(gauss[0] + matmul(self.rng.standard_normal((counts[-1], 3)), gauss[1].T))
