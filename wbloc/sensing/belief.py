@@ -419,7 +419,7 @@ class Belief:
         else:
             nu = self.point_dof
             norm_t = math.exp(math.lgamma(0.5 * (nu + 1)) - math.lgamma(0.5 * nu)) / math.sqrt(nu * math.pi)
-            radial = norm_t / self.point_std * (1.0 + z**2 / nu) ** (-0.5 * (nu + 1))
+            radial = norm_t / self.point_std * exp(-0.5 * (nu + 1) * log(1.0 + z**2 / nu))
         return radial * vmf_density(matmul(offset, normal) / length, self.kappa) / length**2
 
     def _radial_draws(self, m: int) -> np.ndarray:
@@ -537,13 +537,15 @@ class Belief:
         """The share of the belief nearer its mean than ``centre``: the smallest level whose credible ball
         about the mean holds ``centre`` (uniform on [0, 1] over trials when the belief is calibrated)."""
         radii = np.linalg.norm(self.points - self.mean, axis=1)
-        return min(1.0, float(np.sum(self.weights[radii < distance(centre, self.mean)]) / np.sum(self.weights)))
+        w = self.weights
+        inside = np.where(radii < distance(centre, self.mean), w, 0.0)
+        return min(1.0, float(math.fsum(inside) / math.fsum(w)))
 
     @property
     def effective_samples(self) -> float:
         """Kish's effective sample size of the weights, (sum w)^2 / sum w^2 (the cells' before the first touch)."""
         w = self.weights
-        return float(np.sum(w) ** 2 / np.sum(w * w))
+        return math.fsum(w) ** 2 / math.fsum(w * w)
 
     def contains(self, centre: np.ndarray, level: float = 0.95) -> bool:
         """Whether ``centre`` lies in the ``level`` credible ball about the mean."""
