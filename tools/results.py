@@ -7,7 +7,8 @@
 ``run`` runs each of ``RUNS`` with the ``wbloc`` command it names (into ``runs/readme/<name>``), then copies what
 the tables read into ``docs/results/<name>/`` (``summary.json``; a sweep's ``sweep.json`` and ``sweep.csv``; the
 bench's JSON), trial 0's record of every variant (``trial0.jsonl``, which ``tests/test_results.py`` reruns to
-show that the stored runs are today's code's), the paper-form and sweep figures into ``docs/``, and the command,
+show that the stored runs are today's code's), a localization run's per-trial fields for paired tables
+(``trials.csv``), the paper-form and sweep figures into ``docs/``, and the command,
 its duration, the commit and the date into ``docs/results/runs.json``. ``readme`` replaces the text between
 ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->`` in README.md by the table ``TABLES[NAME]`` renders.
 """
@@ -120,15 +121,18 @@ def collect(name: str, out: Path, results: Path, seconds: float, command: str) -
     digest = None
     if run.kind == "run":
         from wbloc import RunDir
+        from wbloc.experiments.records import LocalizationRecord
 
         latest = RunDir(out).latest()
         first = [r for r in latest if r.trial == 0]
         (keep / "trial0.jsonl").write_text("".join(json.dumps(r.to_dict()) + "\n" for r in first))
-        with open(keep / "trials.csv", "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(TRIAL_FIELDS)
-            writer.writerows([getattr(r, k) for k in TRIAL_FIELDS]
-                             for r in sorted(latest, key=lambda r: (r.variant, r.trial)))
+        touched = [r for r in latest if isinstance(r, LocalizationRecord)]
+        if touched:
+            with open(keep / "trials.csv", "w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(TRIAL_FIELDS)
+                writer.writerows([getattr(r, k) for k in TRIAL_FIELDS]
+                                 for r in sorted(touched, key=lambda r: (r.variant, r.trial)))
         digest = hashlib.sha256((out / "trials.jsonl").read_bytes()).hexdigest()
     for target, source in run.figures.items():
         shutil.copy(out / source, results.parent / target)
@@ -313,7 +317,7 @@ def effects_table(results: Path) -> str:
     return "\n".join(rows) + "\n\n" + _source(results, *EFFECTS)
 
 
-#: The fields of every trial that ``trials.csv`` keeps (for paired comparisons between stored runs).
+#: The fields of every localization trial that ``trials.csv`` keeps (for paired comparisons between stored runs).
 TRIAL_FIELDS = ("variant", "trial", "found", "time_s", "force_at_detection_n", "peak_force_n", "link_correct",
                 "contact_point_error_m")
 
