@@ -198,7 +198,7 @@ SIDES = [(0.29, 0.0, 0.35), (0.71, 0.0, 0.35), (0.5, -0.21, 0.35), (0.5, 0.21, 0
 
 @pytest.mark.parametrize("position", [pytest.param(p, marks=pytest.mark.slow) if k != 1 else p
                                       for k, p in enumerate(SIDES)], ids=["x-", "x+", "y-", "y+", "z-", "z+"])
-def test_a_fixed_ball_near_each_side_of_the_cube_is_localized(position) -> None:
+def test_the_belief_closes_in_on_a_fixed_ball_near_each_side_of_the_cube(position) -> None:
     """Near every side of the prior box the belief closes in on the ball within the budget: its 95 % radius
     within twice the tolerance and its mean as close to the truth (one trial per side; whether the radius
     reaches the tolerance itself, the claim, is a rate over trials: README, "Localizing with the belief")."""
@@ -209,8 +209,6 @@ def test_a_fixed_ball_near_each_side_of_the_cube_is_localized(position) -> None:
     assert r["found"]
     assert r["credible_radius_m"] <= 2 * s.belief.tolerance_m
     assert r["estimate_error_m"] <= 2 * s.belief.tolerance_m
-    if r["time_localized_s"] is not None:
-        assert r["credible_radius_m"] <= s.belief.tolerance_m
 
 
 @pytest.mark.parametrize("consistent", [True, False], ids=["touch-on-a-ball", "outlier-touch"])
@@ -287,10 +285,8 @@ def test_the_touch_density_integrates_to_one_and_its_radial_draws_follow_it(mode
     z = (belief._radial_draws(4000) - RADIUS + 0.001) / 0.002
     law = stats.norm if dof is None else stats.t(dof)
     assert stats.kstest(z, law.cdf).pvalue > 0.01
-    if dof is not None:
-        far = point + (RADIUS - 0.001 + 0.015) * normal
-        near = point + (RADIUS - 0.001) * normal
-        t_ratio = (belief.touch_density(far[None], point, normal) / belief.touch_density(near[None], point, normal))[0]
-        gauss = _belief(model, point_std=0.002, point_offset=-0.001)
-        g_ratio = (gauss.touch_density(far[None], point, normal) / gauss.touch_density(near[None], point, normal))[0]
-        assert t_ratio > 1e3 * g_ratio
+    # 15 mm off the radius along the normal: the radial law's ratio, times the 1 / |c - p|^2 of the shell
+    near_l, far_l = RADIUS - 0.001, RADIUS - 0.001 + 0.015
+    ratio = belief.touch_density((point + far_l * normal)[None], point, normal)[0] / \
+        belief.touch_density((point + near_l * normal)[None], point, normal)[0]
+    assert ratio == pytest.approx(law.pdf(7.5) / law.pdf(0.0) * (near_l / far_l) ** 2, rel=1e-9)

@@ -232,7 +232,7 @@ def test_the_probe_reaches_both_holds_from_the_same_direction_so_their_friction_
     for trial_index in range(4):
         with LocalizationTrial(s, "links5-7", trial_index) as trial:
             monitor, sensors = trial.detector.monitor, trial.detector.sensors
-            held, free = [], []
+            windows: dict[float, tuple[list, list]] = {}  # per probe (its detection time): held, free
 
             class Windows:
                 def before_step(self) -> None:
@@ -241,14 +241,17 @@ def test_the_probe_reaches_both_holds_from_the_same_direction_so_their_friction_
                 def after_step(self) -> None:  # runs after the detector's own step: the probe's clock is now's
                     probe = monitor._probe
                     if probe is not None:
+                        held_now, free_now = windows.setdefault(probe.time_s, ([], []))
                         if probe.settled - AVERAGE_S < probe.elapsed <= probe.settled + 1e-9:
-                            held.append(sensors.friction.copy())
+                            held_now.append(sensors.friction.copy())
                         elif probe.elapsed > probe.end - AVERAGE_S:
-                            free.append(sensors.friction.copy())
+                            free_now.append(sensors.friction.copy())
 
             trial.world.add_observer(Windows())
             explore(trial.search, trial.policy)
-            assert trial.search.first_detection is not None
+            first = trial.search.first_detection
+            assert first is not None
+            held, free = windows[first.time_s]  # the first touch's probe
             moved = np.abs(np.mean(held, axis=0)) > 0.5 * coulomb  # joints whose friction had built up
             worst.append(np.max(np.abs(np.mean(held, axis=0) - np.mean(free, axis=0))[moved] / coulomb[moved]))
     print(f"return {return_s} s: largest friction change between the holds / Coulomb level: {np.round(worst, 3)}")

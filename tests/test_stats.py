@@ -446,4 +446,5 @@ def test_the_belief_s_coverage_and_wrong_claims_are_counted_over_localized_trial
     assert v["effective_samples_median"] == pytest.approx(np.median(100.0 + np.arange(50)))
     fig = figures.belief_calibration(records, ["links5-7-belief"])
     curve = fig.axes[0].lines[1].get_ydata()
-    assert curve[50] == pytest.approx(np.mean(claimed <= 0.5)) and curve[-1] == 1.0
+    for k in (20, 50, 80):
+        assert curve[k] == pytest.approx(np.mean(claimed <= k / 100))

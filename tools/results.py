@@ -24,6 +24,7 @@ import math
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -336,8 +337,10 @@ def _paired(results: Path, name: str, other: str, variant: str, key: str) -> str
     pairs = [(float(a[k][key]), float(b[k][key])) for k in a if k[0] == variant and k in b
              and a[k][key] not in ("", "None") and b[k][key] not in ("", "None")]
     diff = [x - y for x, y in pairs]
+    if not diff:
+        return "- (no pairs)"
     p = float(wilcoxon(diff).pvalue) if any(diff) else 1.0
-    return f"{sorted(diff)[len(diff) // 2]:+.2f} ({len(diff)} pairs, p {_p(p)})"
+    return f"{statistics.median(diff):+.2f} ({len(diff)} pairs, p {_p(p)})"
 
 
 def franka_table(results: Path) -> str:

@@ -520,8 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--variant", help="whose exploration (default: the first variant)")
     cal.add_argument("--runs", type=int, default=40, help="calibration runs (0..runs-1; default 40)")
     cal.add_argument("--held-out", type=int, default=110,
-                     help="runs that check the thresholds (default 110: 3.7 h at 120 s, so that no false alarm "
-                          "bounds the rate below 1 per hour at 95 %%)")
+                     help="runs that check the thresholds (default 110: 3.6 h of motion at 120 s, so that no false "
+                          "alarm bounds the rate below 1 per hour at 95 %%)")
     cal.add_argument("--seconds", type=float, default=120.0, help="robot time per run [s] (default 120)")
     cal.add_argument("--rate", type=float, default=0.0,
                      help="false alarms per hour of motion allowed on the calibration runs (default 0)")

@@ -491,7 +491,7 @@ class LocalizationTrial:
                             builders.link_distances(robot), miss_probability=b.miss_probability,
                             point_std=b.point_std_m, outlier=b.outlier, particles=b.particles,
                             rng=trial_stream(self.seed, Stream.BELIEF), point_dof=b.point_dof,
-                            point_offset=b.point_offset_m)
+                            point_offset=b.point_offset_m, repeat=b.repeat_m)
             localize = tracks and variant.target == "belief"
             field = getattr(self.policy, "field", None) if localize else None
             tracker = BeliefTracker(belief, b, robot, scenario.run.dt, field, localize,

@@ -34,7 +34,7 @@ from wbloc.hedac import targets
 from wbloc.hedac.field import eps_from_sigma, explicit_substeps, footprint_radius_cells
 from wbloc.hedac.grid import Box
 from wbloc.robots import panda_identified
-from wbloc.sensing.monitor import RETURN_S
+from wbloc.sensing.monitor import RETURN_MAX_S, RETURN_S
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "localization.toml"
@@ -248,14 +248,15 @@ class DetectorConfig(Config):
     [1/s]: the momentum observer's K_O; noise_std [N m]: the ``torque`` detector's
     sensor noise (the ``momentum`` detector's is in ``[sensing]``); probe_return_s
     [s]: the touch-and-release probe's move forward again before its free hold,
-    so that stiction cancels (``wbloc.sensing.monitor``; 0: the earlier probe).
+    so that stiction cancels (``wbloc.sensing.monitor``; 0: the earlier probe; at
+    most 0.06 s, well short of the back-off, so the free hold stays free).
     """
 
     kind: Literal["momentum", "contact", "torque"] = "momentum"
     thresholds: Literal["calibrated", "franka"] | tuple[float, ...] = bounded("calibrated", gt=0, le=MAX_THRESHOLD)
     gain: float = bounded(100.0, gt=0, le=1e5)
     noise_std: float = bounded(0.0, ge=0, le=1e3)
-    probe_return_s: float = bounded(RETURN_S, ge=0, le=1.0)
+    probe_return_s: float = bounded(RETURN_S, ge=0, le=RETURN_MAX_S)
 
     def check(self) -> None:
         if isinstance(self.thresholds, tuple):
@@ -337,7 +338,9 @@ class BeliefConfig(Config):
     unnoticed, by which free space lowers a centre; point_std_m [m], outlier:
     the touch likelihood's spread and outlier chance, point_dof its radial
     error's Student-t degrees of freedom (absent: normal), point_offset_m [m]
-    the radial error's mean (the ball pressed in); particles: from the first
+    the radial error's mean (the ball pressed in); repeat_m [m]: a touch this
+    close to an earlier one repeats its error and is not counted again
+    (absent: twice point_std_m); particles: from the first
     touch on; tolerance_m [m]: a belief variant localizes the ball when its 95 %
     credible radius is this small; update_every: control ticks between updates
     of a belief variant's HEDAC target (and checks of the credible radius);
@@ -354,6 +357,7 @@ class BeliefConfig(Config):
     outlier: float = bounded(0.12, gt=0, lt=1)
     point_dof: float | None = bounded(None, gt=0.5, le=1000)
     point_offset_m: float = bounded(0.0, ge=-0.02, le=0.02)
+    repeat_m: float | None = bounded(None, gt=0, le=0.1)
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
     update_every: int = bounded(5, ge=1, le=1000)

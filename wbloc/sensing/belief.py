@@ -8,9 +8,10 @@ uses only the robot's model and its own detections:
   configuration has its weight multiplied by ``miss_probability`` the first time the robot sweeps it
   (a missed touch stays possible; looking again adds nothing a systematic miss would not repeat);
 - **touch**: a contact isolated at point p with outward normal n gives the likelihood
-  (1 - eps) N(|c - p| - radius; 0, sigma^2) vMF((c - p) / |c - p|; n, kappa) / |c - p|^2 + eps / V:
+  (1 - eps) f(|c - p| - radius - offset) vMF((c - p) / |c - p|; n, kappa) / |c - p|^2 + eps / V:
   centres about a radius out from the point, in directions about the normal, or, with an outlier's
-  chance eps, a touch that says nothing (uniform over the prior box of volume V). A touch within two
+  chance eps, a touch that says nothing (uniform over the prior box of volume V); f, the radial
+  error's density, is a normal of std sigma or a Student's t of scale sigma. A touch within two
   sigma of an earlier one shares its isolation error and is not counted again.
 
 The cells of the HEDAC field's grid that lie in the prior box carry the belief until the first touch
@@ -318,10 +319,12 @@ class Belief:
     def __init__(self, model: Panda, box: Box, radius: float, grid: Grid, distances: LinkDistances, *,
                  miss_probability: float, point_std: float, outlier: float, particles: int,
                  rng: np.random.Generator, noticed: float = NOTICED_M, direction_kappa: float = 7.5,
-                 point_dof: float | None = None, point_offset: float = 0.0) -> None:
+                 point_dof: float | None = None, point_offset: float = 0.0, repeat: float | None = None) -> None:
         self.model, self.radius, self.grid, self.distances = model, radius, grid, distances
         self.miss_probability, self.point_std, self.outlier = miss_probability, point_std, outlier
         self.point_dof, self.point_offset = point_dof, point_offset
+        #: A touch this close [m] to an earlier one repeats its isolation error (default: two point stds).
+        self.repeat = 2.0 * point_std if repeat is None else repeat
         self.n_particles, self.rng, self.kappa = particles, rng, direction_kappa
         # a centre this close to a link has the ball pressed into it (less the distance lookup's error)
         self.limit = radius - noticed - 0.5 * math.sqrt(3.0) * distances.spacing
@@ -394,26 +397,28 @@ class Belief:
     def touch(self, point: np.ndarray, normal: np.ndarray) -> bool:
         """A touch isolated at ``point`` (3,) [m] with outward unit ``normal`` (3,); whether it is new evidence.
 
-        A touch within two point stds of an earlier touch's point repeats its (shared) isolation error
-        and is not counted twice. New evidence redraws the particles from the posterior: importance
+        A touch within ``repeat`` of an earlier touch's point repeats its (shared) isolation error and
+        is not counted twice. New evidence redraws the particles from the posterior: importance
         sampling from the cells and from each touch's shell, weighted exactly (:meth:`log_posterior`).
         """
         point, normal = np.asarray(point, dtype=float), np.asarray(normal, dtype=float)
         self.touches += 1
-        if any(distance(point, p) < 2.0 * self.point_std for p, _ in self.evidence):
+        if any(distance(point, p) < self.repeat for p, _ in self.evidence):
             return False
         self.evidence.append((point.copy(), normal / norm(normal)))
         self._redraw()
         return True
 
-    def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray,
+                      folded: bool = False) -> np.ndarray:
         """The density of centres (M, 3) [1/m^3] that one correct touch at (point, normal) implies: the
         centre a radius plus ``point_offset`` out from the point, give or take the radial error (normal of std
         ``point_std``, or Student's t of ``point_dof`` degrees of freedom and scale ``point_std``), its
-        direction from the point von Mises-Fisher about the normal."""
+        direction from the point von Mises-Fisher about the normal. ``folded``: the density of the
+        draws whose distance came out negative, at minus the centre's distance (the proposal's)."""
         offset = centres - point
         length = np.maximum(np.linalg.norm(offset, axis=1), 1e-9)
-        z = (length - self.radius - self.point_offset) / self.point_std
+        z = ((-length if folded else length) - self.radius - self.point_offset) / self.point_std
         if self.point_dof is None:
             radial = exp(-0.5 * z**2) / (math.sqrt(2.0 * math.pi) * self.point_std)
         else:
@@ -477,6 +482,8 @@ class Belief:
         proposal = shares[0] * self.cell_density(points)
         for point, normal in shells:
             proposal += shares[1] / len(shells) * self.touch_density(points, point, normal)
+            if self.point_dof is not None:  # a t draw below -radius lands on the other side (its |radius|)
+                proposal += shares[1] / len(shells) * self.touch_density(points, point, normal, folded=True)
         if gauss is not None:
             z = solve_lower3(gauss[1], points - gauss[0])
             det = float(np.prod(np.diag(gauss[1])))

@@ -13,10 +13,12 @@ its scene. A probe whose contact residual stays below the thresholds was no cont
 
 A joint at rest holds a friction torque that depends on the way it came to rest (stiction): the hold in
 contact follows a forward motion and the free hold a backward one, so their friction differs by up to
-twice its Coulomb level. With a ``return_s`` > 0 the back-off ends with a short move forward again, along
-the approach and short of the contact, so that both holds are reached from the same direction and
-their friction cancels as the rest does (the unidirectional approach of backlash and hysteresis
-compensation); the robot needs no model of its friction for it.
+twice its Coulomb level. With a ``return_s`` > 0 the back-off ends with a short move forward again, short
+of the contact, so that both holds are reached from the same direction and their friction cancels as
+the rest does (the unidirectional approach of backlash and hysteresis compensation); the robot needs no
+model of its friction for it. Then each joint backs off and comes forward at its own back-off speed or
+RETURN_SPEED, whichever is more (a joint that barely moved in the approach moves more than it would along
+the reversed approach: about 15 mrad back, 6 forward), in the sense it moved in the approach.
 The monitor then re-arms once every |r_j| is back below its threshold.
 """
 
@@ -41,6 +43,8 @@ RETRACT_FRACTION = 0.5
 #: that even a slow joint travels several mrad each way (past its friction's presliding range) and every joint
 #: ends back from where it touched.
 RETURN_S, RETURN_SPEED = 0.04, 0.15
+#: The longest move forward again [s]: it stays well short of the back-off (RETRACT_S), so the free hold is free.
+RETURN_MAX_S = 0.06
 
 
 class Detection(NamedTuple):
