@@ -510,3 +510,28 @@ def test_named_thresholds() -> None:
     np.testing.assert_array_equal(DetectorConfig().threshold_values(), bundled["thresholds"])
     with pytest.raises(ValueError, match="thresholds: must be 'calibrated', 'franka' or an array of numbers"):
         DetectorConfig(thresholds="strict")
+
+
+def test_isolation_refines_every_link_that_fits_almost_as_well() -> None:
+    """Noise-free forces into fine candidates on links 5-7 at random configurations: refining around the best
+    coarse candidates of every link within link_factor of the best finds the link and the point (within 1 cm)
+    more often than refining around the overall best ones alone (link_factor 1), and in at least 97 %."""
+    from wbloc.sensing.isolation import ContactIsolator
+
+    model = Panda()
+    wide = builders.contact_isolator(model)
+    narrow = ContactIsolator(model, wide.coarse, wide.fine, link_factor=1.0)
+    rng = np.random.default_rng(3)
+    fine, cases = wide.fine, 300
+    right = {"wide": 0, "narrow": 0}
+    for _ in range(cases):
+        q = rng.uniform(model.limits.lower, model.limits.upper)
+        pick = rng.choice(np.flatnonzero(fine.link >= 5))
+        link = int(fine.link[pick])
+        states = model.link_states(q, [link], fine.local[pick][None])
+        residual = states.jacobian[0][:3].T @ (-10.0 * (states.rotation[0] @ fine.normal[pick]))
+        for name, isolator in (("wide", wide), ("narrow", narrow)):
+            found = isolator.isolate(q, residual)
+            right[name] += found.link == link and np.linalg.norm(found.point - states.point[0]) < 0.01
+    print(f"{cases} forces: right {right}")
+    assert right["wide"] >= 0.97 * cases and right["wide"] > right["narrow"]
