@@ -290,3 +290,31 @@ def test_the_touch_density_integrates_to_one_and_its_radial_draws_follow_it(mode
     ratio = belief.touch_density((point + far_l * normal)[None], point, normal)[0] / \
         belief.touch_density((point + near_l * normal)[None], point, normal)[0]
     assert ratio == pytest.approx(law.pdf(7.5) / law.pdf(0.0) * (near_l / far_l) ** 2, rel=1e-9)
+
+
+def test_each_touch_leaves_its_credible_radius_and_direction_and_the_figure_draws_them(model: Panda) -> None:
+    """Two touches on a ball's top, then one on its side, then the first again (a repeat): the tracker keeps,
+    per touch, the 95 % credible radius just after it, whether it was new evidence and its direction from the
+    belief's mean; the touches figure draws the radii in order and the turns between directions."""
+    from wbloc.batch import figures
+
+    belief = _belief(model)
+    tracker = BeliefTracker(belief, BeliefConfig(), model, 0.02, None, localize=False, workspace=GRID.box)
+    q = _path(model, 3, 1)[0]
+    centre = np.array([0.5, 0.0, 0.35])
+    radii = []
+    for k, normal in enumerate([np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])]):
+        tracker.on_touch(Touch(1.0 + k, "panda_link7", 7, centre - RADIUS * normal, normal, True), q)
+        radii.append(belief.credible_radius())
+    history = tracker.arrays()["history"]
+    assert history.shape == (3, 6)
+    np.testing.assert_array_equal(history[:, 1], radii)
+    np.testing.assert_array_equal(history[:, 2], [1.0, 1.0, 0.0])
+    np.testing.assert_allclose(np.linalg.norm(history[:, 3:], axis=1), 1.0)
+    fig = figures.belief_touches({"belief_history/v": history}, "v", 0.005)
+    top, bottom = fig.axes
+    np.testing.assert_allclose(top.lines[0].get_ydata(), 1000 * np.array(radii))
+    u = history[:, 3:]
+    turns = np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1, 1)))
+    np.testing.assert_allclose(bottom.lines[0].get_ydata(), turns)
+    assert turns[0] > 45  # from the top to the side

@@ -57,7 +57,8 @@ RUNS: dict[str, Run] = {
     "gmm": Run(("run", "scenarios/planar_gmm.toml", "--out", "{out}")),
     "x": Run(("run", "scenarios/planar_x.toml", "--out", "{out}")),
     "cube": Run(("run", "scenarios/cube_kinematic.toml", "--out", "{out}")),
-    "localization": Run(("run", "--trials", "50", "--out", "{out}")),
+    "localization": Run(("run", "--trials", "50", "--out", "{out}"), figures={
+        "belief-calibration.png": "belief_calibration.png", "belief-touches.png": "belief_touches.png"}),
     "no-stiction": Run(("run", *_OFF, "--set", "sensing.stiction=false", "--out", "{out}")),
     "no-ball-friction": Run(("run", *_OFF, "--set", "ball.friction=0", "--out", "{out}")),
     "no-self-collision": Run(("run", *_OFF, "--set", "robot.self_collision=false", "--out", "{out}")),

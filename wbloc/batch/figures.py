@@ -515,6 +515,34 @@ def belief_calibration(records: list[Record], variants: list[str]) -> Figure:
     return fig
 
 
+@_styled
+def belief_touches(curves: dict[str, np.ndarray], variant: str, tolerance: float) -> Figure:
+    """Trial 0's touches in order: the belief's 95 % credible radius after each (filled: new evidence;
+    open: a repeat of an earlier touch's point), the tolerance it must reach, and the angle between the
+    directions, from the belief's mean, of each touch and the one before (where the probes went)."""
+    history = curves.get(f"belief_history/{variant}", np.zeros((0, 6)))
+    fig = Figure(figsize=(5.0, 4.4))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    k = np.arange(1, len(history) + 1)
+    new = history[:, 2] > 0.5 if len(history) else np.zeros(0, dtype=bool)
+    top.semilogy(k, 1000 * history[:, 1], color="0.6", lw=0.8)
+    top.semilogy(k[new], 1000 * history[new, 1], "o", ms=4, label="new evidence")
+    top.semilogy(k[~new], 1000 * history[~new, 1], "o", ms=4, mfc="none", label="a repeat")
+    top.axhline(1000 * tolerance, color="k", ls="--", lw=0.8, label="tolerance")
+    top.set_ylabel("95 % credible radius [mm]")
+    top.set_title(f"{variant}, trial 0: the belief touch by touch")
+    top.legend(fontsize=7)
+    if len(history) > 1:
+        u = history[:, 3:6]
+        angle = np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0)))
+        bottom.plot(k[1:], angle, "o-", ms=3, lw=0.8)
+    bottom.set_ylim(0, 180)
+    bottom.set_ylabel("turn from the last touch [deg]")
+    bottom.set_xlabel("touch")
+    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
+    return fig
+
+
 #: Half-width [m] of the last panel of belief_slices, about the belief's mean.
 ZOOM_M = 0.05
 

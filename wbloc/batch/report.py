@@ -37,6 +37,8 @@ def make_figures(scenario: Scenario, records: list[Record], s: dict,
         if believed:
             trial0 = next((r for r in records if r.variant == believed[0] and r.trial == 0), None)
             out["belief"] = figures.belief_slices(curves, believed[0], trial0)
+            if f"belief_history/{believed[0]}" in curves:
+                out["belief_touches"] = figures.belief_touches(curves, believed[0], scenario.belief.tolerance_m)
             if any(getattr(r, "truth_level", None) is not None for r in records):
                 out["belief_calibration"] = figures.belief_calibration(records, believed)
         title = f"{scenario.name}: coverage until the touch" + (

@@ -193,6 +193,9 @@ class BeliefTracker:
         self.predicted: list[float] = []
         #: (time [s], point (3,), normal (3,)) of every touch on the ball.
         self.touches: list[tuple[float, np.ndarray, np.ndarray]] = []
+        #: Per touch: time [s], the 95 % credible radius after it [m], whether it was new evidence (1) or a
+        #: repeat (0), and the unit direction from the belief's mean to the touched point (3,).
+        self.history: list[tuple[float, ...]] = []
         self.localized_s: float | None = None
         self._probe: Probe | None = None
         self._last: tuple[int, np.ndarray] | None = None  # (link, point in its frame) of the last touch
@@ -208,6 +211,7 @@ class BeliefTracker:
         """The belief's arrays for figures (see LocalizationRecord.belief)."""
         belief = self.belief
         out = {"touches": np.array([[t, *p, *n] for t, p, n in self.touches]).reshape(-1, 7),
+               "history": np.array(self.history).reshape(-1, 6),
                "cells": belief.cells, "grid": np.array([[t, *w] for t, w in self.snapshots]).reshape(
                    -1, 1 + len(belief.cells))}
         if belief.particles:
@@ -240,6 +244,9 @@ class BeliefTracker:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
         new = self.belief.touch(touch.point, touch.normal)
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
+        towards = touch.point - self.belief.mean
+        self.history.append((touch.time_s, self.belief.credible_radius(), float(new),
+                             *(towards / max(norm(towards), 1e-12))))
         if not self.localize:
             return True
         if self._gauge():

@@ -123,7 +123,10 @@ class LocalizationRecord(TrialRecord):
     (ticks,): the belief's probability that the ball would have been touched by then;
     belief: arrays of the belief for figures (``grid`` (K, 1 + M): snapshot times
     and cell weights, ``cells`` (M, 3) their centres, ``particles`` (N, 4): the
-    last particles and weights, ``touches`` (T, 7): time, point, normal).
+    last particles and weights, ``touches`` (T, 7): time, point, normal;
+    ``history`` (T, 6): per touch the time, the 95 % credible radius after it,
+    1 for new evidence or 0 for a repeat, and the direction from the belief's
+    mean to the point).
     """
 
     seed: int
