@@ -331,16 +331,15 @@ def _trials(results: Path, name: str) -> dict[tuple[str, int], dict]:
 
 def _paired(results: Path, name: str, other: str, variant: str, key: str) -> str:
     """The median paired difference ``name`` - ``other`` of a field over the trials both found, with the
-    Wilcoxon signed-rank p."""
-    from scipy.stats import wilcoxon
+    Wilcoxon signed-rank p (``wbloc.batch.statistics.signed_rank``, as the sweeps' paired tests)."""
+    from wbloc.batch.statistics import signed_rank
 
     a, b = _trials(results, name), _trials(results, other)
-    pairs = [(float(a[k][key]), float(b[k][key])) for k in a if k[0] == variant and k in b
-             and a[k][key] not in ("", "None") and b[k][key] not in ("", "None")]
-    diff = [x - y for x, y in pairs]
+    diff = [float(a[k][key]) - float(b[k][key]) for k in a if k[0] == variant and k in b
+            and a[k][key] not in ("", "None") and b[k][key] not in ("", "None")]
     if not diff:
         return "- (no pairs)"
-    p = float(wilcoxon(diff).pvalue) if any(diff) else 1.0
+    p = float(signed_rank([[d] for d in diff])[1][0])
     return f"{statistics.median(diff):+.2f} ({len(diff)} pairs, p {_p(p)})"
 
 

@@ -11,8 +11,9 @@ uses only the robot's model and its own detections:
   (1 - eps) f(|c - p| - radius - offset) vMF((c - p) / |c - p|; n, kappa) / |c - p|^2 + eps / V:
   centres about a radius out from the point, in directions about the normal, or, with an outlier's
   chance eps, a touch that says nothing (uniform over the prior box of volume V); f, the radial
-  error's density, is a normal of std sigma or a Student's t of scale sigma. A touch within two
-  sigma of an earlier one shares its isolation error and is not counted again.
+  error's density, is a normal of std sigma or a Student's t of scale sigma. A touch within
+  ``repeat`` of an earlier one (two sigma unless given) shares its isolation error and is not counted
+  again.
 
 The cells of the HEDAC field's grid that lie in the prior box carry the belief until the first touch
 and are carved throughout (a cell is lowered only when all of it is inside the swept region). From

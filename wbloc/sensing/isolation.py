@@ -5,9 +5,10 @@ on a link's surface, J_p the linear Jacobian at p and f the force on the robot, 
 cone about the surface's inward normal. As in the contact particle filter (Manuelli and Tedrake,
 IROS 2016), candidate points on the links' collision surfaces are scored by the best such f
 (least squares, then projected onto the cone and rescaled) and the best fit is refined among the
-denser candidates near the few best, and near the best few of every other link that fits almost as
-well (a coarse sample can miss a link's best spot by more than the links' fits differ). The candidates are area-uniform samples of the convex hulls
-of the links' collision meshes, the shapes the simulated robot collides with.
+denser candidates near the few best, and near the best few of every other link whose best misfit is
+within a factor of the best (a coarse sample can miss a link's best spot by more than the links' fits
+differ). The candidates are area-uniform samples of the convex hulls of the links' collision meshes,
+the shapes the simulated robot collides with.
 """
 
 from __future__ import annotations

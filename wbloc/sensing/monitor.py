@@ -10,6 +10,7 @@ and holds still again (r_0, likewise). The contact
 residual r_1 - r_0 (friction, gravity model error and sensor bias cancel) is isolated
 (:mod:`wbloc.sensing.isolation`) at the contact posture and classified by what the robot knows of
 its scene. A probe whose contact residual stays below the thresholds was no contact and is dropped.
+The monitor then re-arms once every |r_j| is back below its threshold.
 
 A joint at rest holds a friction torque that depends on the way it came to rest (stiction): the hold in
 contact follows a forward motion and the free hold a backward one, so their friction differs by up to
@@ -19,7 +20,6 @@ the rest does (the unidirectional approach of backlash and hysteresis compensati
 model of its friction for it. Then each joint backs off and comes forward at its own back-off speed or
 RETURN_SPEED, whichever is more (a joint that barely moved in the approach moves more than it would along
 the reversed approach: about 15 mrad back, 6 forward), in the sense it moved in the approach.
-The monitor then re-arms once every |r_j| is back below its threshold.
 """
 
 from __future__ import annotations
@@ -67,14 +67,15 @@ class _Probe:
         if return_s > 0:
             self.forward = np.sign(approach) * np.maximum(np.abs(self.forward), RETURN_SPEED)
         self.retract = -self.forward
-        stop, back, forward = (0.0, 0.0, 0.0) if limits is None else \
-            (limits.stop_time(approach, dt), limits.stop_time(self.retract, dt), limits.stop_time(self.forward, dt))
-        #: The ends of the phases [s]: hold in contact, back off, move forward again (none when
-        #: ``return_s`` is 0; it begins with the back-off's stop), hold free.
+        stop, turn = (0.0, 0.0) if limits is None else \
+            (limits.stop_time(approach, dt), limits.stop_time(self.forward, dt))
+        #: The ends of the phases [s]: hold in contact, back off, move forward again (none when ``return_s`` is
+        #: 0; it begins with the back-off's stop), hold free (after the last move's stop). The back-off and the
+        #: move forward have one speed, so one stop time.
         self.settled = stop + SETTLE_S
         self.released = self.settled + RETRACT_S + stop
-        self.returned = self.released + (back + return_s if return_s > 0 else 0.0)
-        self.end = self.returned + (forward if return_s > 0 else back) + REST_S
+        self.returned = self.released + (turn + return_s if return_s > 0 else 0.0)
+        self.end = self.returned + turn + REST_S
         self.elapsed = 0.0
         self.q_contact: np.ndarray | None = None
         self.held: list[np.ndarray] = []  # residuals averaged in contact
