@@ -260,7 +260,8 @@ def test_the_earlier_normal_touch_error_reproduces_its_records() -> None:
     """The bundled scenario with the belief's earlier touch error (normal, std 3.5 mm, outlier 0.12, no
     offset): trial 0 of both belief variants as stored before the fitted Student-t error (every field)."""
     s = load_scenario(SCENARIO_DIR / "localization.toml")
-    s = replace(s, belief=replace(s.belief, point_dof=None, point_std_m=0.0035, outlier=0.12, point_offset_m=0.0))
+    s = replace(s, belief=replace(s.belief, touch_model="isolation", point_dof=None, point_std_m=0.0035, outlier=0.12,
+                                  point_offset_m=0.0, probe_rule="spread", min_effective=0))
     for line in (Path(__file__).parent / "data" / "belief_normal_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
         assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored

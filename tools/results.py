@@ -38,6 +38,8 @@ README = ROOT / "README.md"
 RUNS_DIR = ROOT / "runs" / "readme"
 
 _OFF = ["--variant", "links5-7", "--trials", "50"]
+#: The belief's runs: 100 trials of each belief variant (the issue's sample), the same seeds as every run.
+_BELIEF = ["--variant", "links5-7-belief", "--variant", "ee-belief", "--trials", "100"]
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,14 @@ RUNS: dict[str, Run] = {
     "gmm": Run(("run", "scenarios/planar_gmm.toml", "--out", "{out}")),
     "x": Run(("run", "scenarios/planar_x.toml", "--out", "{out}")),
     "cube": Run(("run", "scenarios/cube_kinematic.toml", "--out", "{out}")),
-    "localization": Run(("run", "--trials", "50", "--out", "{out}"), figures={
+    "localization": Run(("run", "--trials", "50", "--out", "{out}")),
+    "belief": Run(("run", "--variant", "links5-7", *_BELIEF, "--out", "{out}"), figures={
         "belief-calibration.png": "belief_calibration.png", "belief-touches.png": "belief_touches.png"}),
+    "belief-spread": Run(("run", *_BELIEF, "--set", 'belief.probe_rule="spread"', "--out", "{out}")),
+    "belief-isolation": Run(("run", *_BELIEF, "--set", 'belief.touch_model="isolation"', "--set",
+                             "belief.point_std_m=0.00185", "--set", "belief.point_dof=1.4", "--set",
+                             "belief.point_offset_m=-0.001", "--set", "belief.outlier=0.17", "--set",
+                             'belief.probe_rule="spread"', "--set", "belief.min_effective=0", "--out", "{out}")),
     "no-stiction": Run(("run", *_OFF, "--set", "sensing.stiction=false", "--out", "{out}")),
     "no-ball-friction": Run(("run", *_OFF, "--set", "ball.friction=0", "--out", "{out}")),
     "no-self-collision": Run(("run", *_OFF, "--set", "robot.self_collision=false", "--out", "{out}")),
@@ -321,7 +329,7 @@ def effects_table(results: Path) -> str:
 
 #: The fields of every localization trial that ``trials.csv`` keeps (for paired comparisons between stored runs).
 TRIAL_FIELDS = ("variant", "trial", "found", "time_s", "force_at_detection_n", "peak_force_n", "link_correct",
-                "contact_point_error_m")
+                "contact_point_error_m", "time_localized_s", "touches", "estimate_error_m")
 
 
 def _trials(results: Path, name: str) -> dict[tuple[str, int], dict]:

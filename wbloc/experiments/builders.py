@@ -30,10 +30,11 @@ from wbloc.portable import matmul
 from wbloc.robots import JointLimits, Panda, PlanarArm, Robot, sample_surfaces
 from wbloc.robots.panda import N_LINKS
 from wbloc.sensing import ContactIsolator, SceneKnowledge, SurfacePoints, surface_points
-from wbloc.sensing.belief import LinkDistances
+from wbloc.sensing.belief import Belief, LinkDistances
 from wbloc.sensing.belief import link_distances as compute_link_distances
 from wbloc.sensing.isolation import COARSE_SPACING, FINE_SPACING
 from wbloc.sensing.clearance import SelfClearance
+from wbloc.sensing.manifold import ManifoldModel
 
 if TYPE_CHECKING:
     from wbloc.sim import PandaBody
@@ -159,6 +160,20 @@ def panda_surface(model: Panda, spacing: float) -> SurfacePoints:
 
 
 _DISTANCES: list[LinkDistances] = []
+
+
+def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> Belief:
+    """The robot's belief over the ball's centre as the scenario's ``[belief]`` says, drawing from ``rng``."""
+    b = scenario.belief
+    manifold, surface = None, None
+    if b.touch_model == "manifold":
+        manifold = ManifoldModel(b.surface_offset_m, b.surface_std_m, b.surface_dof, b.point_std_m,
+                                 float(b.point_dof), b.outlier, b.spurious)
+        surface = panda_surface(model, SCENE_SPACING)
+    return Belief(model, scenario.target_box(), scenario.ball.radius, scenario.grid.grid(), link_distances(model),
+                  miss_probability=b.miss_probability, point_std=b.point_std_m, outlier=b.outlier,
+                  particles=b.particles, rng=rng, point_dof=b.point_dof, point_offset=b.point_offset_m,
+                  repeat=b.repeat_m, manifold=manifold, surface=surface)
 
 
 def link_distances(model: Panda) -> LinkDistances:

@@ -23,7 +23,7 @@ from wbloc.experiments.scenario import BeliefConfig, Scenario
 from wbloc.experiments.seeds import Stream, start_rng, trial_seed, trial_stream
 from wbloc.hedac import HeatField, Policy, PolicyFactory
 from wbloc.hedac.grid import Box
-from wbloc.portable import cos, distance, matmul, norm, sin, solve_spd3
+from wbloc.portable import cos, distance, dot, matmul, norm, sin, solve_spd3
 from wbloc.robots import Panda
 from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.belief import Belief
@@ -58,11 +58,15 @@ PROBE_LEG_S = 2.0
 PROBE_GAIN = 10.0  # [1/s] toward the waypoint, within the leg's speed
 PROBE_ACCEL = 2.0  # [m/s^2]
 PROBE_ANGLE_DEG = 90.0
+#: The angles from the last touch of the directions the ``information`` rule chooses among (8 around each).
+INFORMATION_ANGLES_DEG = (45.0, 90.0, 135.0)
 PROBE_PAST_M = 0.015
 #: The share of the belief that must lie within ``probe_radius_m`` of its mean for it to be probed around.
 PROBE_LEVEL = 0.5
 #: Probes around the centre the last touch alone implies, when the belief is more spread, before HEDAC explores.
 SPREAD_PROBES = 3
+#: Fresh draws of the particles about the belief, at most, while a belief small enough has too few effective samples.
+REJUVENATIONS = 3
 
 Detector = ContactDetector | TorqueDetector | ProprioceptiveDetector
 
@@ -158,6 +162,13 @@ class Probe:
         return matmul(jp.T, solve_spd3(matmul(jp, jp.T) + PROBE_DAMPING**2 * np.eye(3), v))
 
 
+def variance_reduction(cov: np.ndarray, u: np.ndarray, noise: float) -> float:
+    """The expected fall of the trace of a belief's covariance ``cov`` (3, 3) [m^2] from one measurement
+    of u . c with error std ``noise`` [m] (linear-Gaussian: |cov u|^2 / (u^T cov u + noise^2))."""
+    cu = matmul(cov, u)
+    return float(dot(cu, cu) / (dot(u, cu) + noise**2))
+
+
 def probe_directions(u0: np.ndarray, angle: float, count: int = 8) -> np.ndarray:
     """``count`` unit vectors at ``angle`` [rad] from ``u0`` (3,), evenly around it."""
     e1 = np.cross(u0, [1.0, 0.0, 0.0] if abs(u0[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -242,7 +253,7 @@ class BeliefTracker:
         """A touch on the ball; whether the search ends here."""
         if not self.belief.particles:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
-        new = self.belief.touch(touch.point, touch.normal)
+        new = self.belief.touch(touch.point, touch.normal, q)
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         towards = touch.point - self.belief.mean
         self.history.append((touch.time_s, self.belief.credible_radius(), float(new),
@@ -265,8 +276,14 @@ class BeliefTracker:
     def _gauge(self) -> bool:
         """Whether the belief localizes the ball; if not, :attr:`_spread` records whether it is too spread
         to probe around its mean."""
-        localized, half = self.belief.credible_radii((0.95, PROBE_LEVEL))
-        if localized <= self.config.tolerance_m:
+        belief, config = self.belief, self.config
+        localized, half = belief.credible_radii((0.95, PROBE_LEVEL))
+        for _ in range(REJUVENATIONS):
+            if localized > config.tolerance_m or belief.effective_samples >= config.min_effective:
+                break
+            belief.rejuvenate()
+            localized, half = belief.credible_radii((0.95, PROBE_LEVEL))
+        if localized <= config.tolerance_m and belief.effective_samples >= config.min_effective:
             return True
         self._spread = half > self.config.probe_radius_m
         return False
@@ -307,13 +324,22 @@ class BeliefTracker:
         u0 = u0 / norm(u0) if norm(u0) > 1e-6 else np.array([0.0, 0.0, 1.0])
         tried = np.array([t / max(norm(t), 1e-9) for t in self._tried])
         stand = radius + self.config.standoff_m
+        informed = self.config.probe_rule == "information" and not self._spread
+        if informed:
+            candidates = np.concatenate([probe_directions(u0, np.radians(a)) for a in INFORMATION_ANGLES_DEG])
+            cov, noise = self.belief.covariance, self.belief.touch_scale
+        else:
+            candidates = probe_directions(u0, np.radians(PROBE_ANGLE_DEG))
         best, score = None, -np.inf
-        for u1 in probe_directions(u0, np.radians(PROBE_ANGLE_DEG)):
+        for u1 in candidates:
             start = centre + stand * u1
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
-            s = -np.max(matmul(tried, u1))  # the farthest (in angle) from every direction tried
+            if informed:  # the expected fall of the belief's variance from a touch that measures u1 . c
+                s = variance_reduction(cov, u1, noise)
+            else:
+                s = -np.max(matmul(tried, u1))  # the farthest (in angle) from every direction tried
             if s > score:
                 best, score = u1, s
         if best is None:
@@ -494,11 +520,7 @@ class LocalizationTrial:
         tracks, tracker = scenario.tracks_belief(variant), None
         if tracks or self._belief:
             b = scenario.belief
-            belief = Belief(robot, scenario.target_box(), scenario.ball.radius, scenario.grid.grid(),
-                            builders.link_distances(robot), miss_probability=b.miss_probability,
-                            point_std=b.point_std_m, outlier=b.outlier, particles=b.particles,
-                            rng=trial_stream(self.seed, Stream.BELIEF), point_dof=b.point_dof,
-                            point_offset=b.point_offset_m, repeat=b.repeat_m)
+            belief = builders.make_belief(scenario, robot, trial_stream(self.seed, Stream.BELIEF))
             localize = tracks and variant.target == "belief"
             field = getattr(self.policy, "field", None) if localize else None
             tracker = BeliefTracker(belief, b, robot, scenario.run.dt, field, localize,

@@ -342,13 +342,27 @@ class BeliefConfig(Config):
     close to an earlier one repeats its error and is not counted again
     (absent: twice point_std_m); particles: from the first
     touch on; tolerance_m [m]: a belief variant localizes the ball when its 95 %
-    credible radius is this small; update_every: control ticks between updates
+    credible radius is this small, with at least ``min_effective`` effective
+    samples (Kish's; the particles drawn again about the belief, up to three
+    times, while short); update_every: control ticks between updates
     of a belief variant's HEDAC target (and checks of the credible radius);
     standoff_m [m]: how far off the believed surface the probes after the first
     touch go around the ball; probe_radius_m [m]: the probes go around the
     belief's mean while half of it lies this close to the mean; a belief more
     spread (a touch it takes for an outlier) is probed at the centre the touch
     implies, a few times, then explored by HEDAC again, its target the belief.
+    touch_model: ``isolation`` (the likelihood of the isolated point and normal
+    alone, as above) or ``manifold`` (``wbloc.sensing.manifold``: the centre a
+    radius off the robot's surface at the touch's configuration, the ball's
+    distance off it Student-t of ``surface_offset_m``, ``surface_std_m`` and
+    ``surface_dof``; where on it, a bivariate t of scale ``point_std_m`` and
+    ``point_dof`` degrees of freedom about the centre the isolation implies,
+    anywhere within 20 cm with the chance ``outlier``; ``spurious``: the chance
+    the touch was not the ball; free space from t = 0 on the particles).
+    probe_rule: the next probe's direction: ``spread`` (90 degrees from the last
+    touch, the farthest from those tried) or ``information`` (among 24
+    directions 45, 90 and 135 degrees from it, the largest expected fall of the
+    belief's variance from a touch that measures the centre along it).
     """
 
     track: bool = False
@@ -360,9 +374,20 @@ class BeliefConfig(Config):
     repeat_m: float | None = bounded(None, gt=0, le=0.1)
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
+    min_effective: int = bounded(0, ge=0, le=200_000)
     update_every: int = bounded(5, ge=1, le=1000)
     standoff_m: float = bounded(0.04, ge=0.01, le=0.3)
     probe_radius_m: float = bounded(0.05, gt=0, le=1.0)
+    touch_model: Literal["isolation", "manifold"] = "isolation"
+    probe_rule: Literal["spread", "information"] = "spread"
+    surface_offset_m: float = bounded(-0.002, ge=-0.02, le=0.02)
+    surface_std_m: float = bounded(0.0015, gt=0, le=0.05)
+    surface_dof: float = bounded(2.0, gt=0.5, le=1000)
+    spurious: float = bounded(0.01, ge=0, lt=1)
+
+    def check(self) -> None:
+        if self.touch_model == "manifold" and self.point_dof is None:
+            raise ScenarioError("needed with touch_model = \"manifold\" (the error along the manifold)", "point_dof")
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,8 @@ from wbloc.hedac.grid import Box, Grid
 from wbloc.portable import (cholesky3, cos, distance, exp, log, matmul, norm, sin, solve_lower3,
                             weighted_sum)
 from wbloc.robots.panda import N_LINKS, Panda
-from wbloc.sensing.isolation import surface_points
+from wbloc.sensing.isolation import SurfacePoints, surface_points
+from wbloc.sensing.manifold import ContactManifold, ManifoldModel
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -52,6 +53,8 @@ SPACING_M, REACH_M, NOTICED_M = 0.005, 0.04, 0.003
 #: about the belief so far (its covariance inflated by GAUSS_INFLATE, plus point_std^2).
 SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS = 0.15, 0.45, 0.4
 GAUSS_INFLATE = 4.0
+#: A rejuvenation's shares (cells, shells, Gaussian) and the Gaussian's inflation.
+REJUVENATE_SHARES, REJUVENATE_INFLATE = (0.05, 0.15, 0.8), 2.0
 #: Every this many ticks after the first touch the links' poses are kept, and replayed on redrawn particles.
 REPLAY_EVERY = 5
 
@@ -113,6 +116,40 @@ def signed_distance(values, offset, shape, lower, spacing, reach, link, x, y, z)
     if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
         return reach
     return values[offset[link] + (i * ny + j) * nz + k]
+
+
+@_jit
+def interpolated_distance(values, offset, shape, lower, spacing, reach, link, x, y, z):
+    """Link ``link``'s (0-based) signed distance at a point of its frame, trilinear between the grid's
+    nodes; ``reach`` outside the grid."""
+    fx, fy, fz = (x - lower[link, 0]) / spacing, (y - lower[link, 1]) / spacing, (z - lower[link, 2]) / spacing
+    nx, ny, nz = shape[link, 0], shape[link, 1], shape[link, 2]
+    if fx < 0.0 or fy < 0.0 or fz < 0.0 or fx > nx - 1 or fy > ny - 1 or fz > nz - 1:
+        return reach
+    i, j, k = min(int(fx), nx - 2), min(int(fy), ny - 2), min(int(fz), nz - 2)
+    u, v, w = fx - i, fy - j, fz - k
+    base = offset[link] + (i * ny + j) * nz + k
+    out = 0.0
+    for di in range(2):
+        for dj in range(2):
+            a = values[base + (di * ny + dj) * nz]
+            b = values[base + (di * ny + dj) * nz + 1]
+            out += (u if di else 1.0 - u) * (v if dj else 1.0 - v) * (a + w * (b - a))
+    return out
+
+
+@_jit
+def robot_distance(points, rot, origin, values, offset, shape, lower, spacing, reach):
+    """(M,) the distance from each world point (M, 3) to the nearest of the links posed at (rot, origin),
+    negative inside one (:func:`interpolated_distance`); at most ``reach``."""
+    out = np.full(points.shape[0], reach)
+    for m in range(points.shape[0]):
+        x, y, z = points[m, 0], points[m, 1], points[m, 2]
+        for link in range(rot.shape[0]):
+            lx, ly, lz = _local(rot, origin, link, x, y, z)
+            out[m] = min(out[m], interpolated_distance(values, offset, shape, lower, spacing, reach, link,
+                                                       lx, ly, lz))
+    return out
 
 
 @_jit
@@ -320,13 +357,19 @@ class Belief:
     def __init__(self, model: Panda, box: Box, radius: float, grid: Grid, distances: LinkDistances, *,
                  miss_probability: float, point_std: float, outlier: float, particles: int,
                  rng: np.random.Generator, noticed: float = NOTICED_M, direction_kappa: float = 7.5,
-                 point_dof: float | None = None, point_offset: float = 0.0, repeat: float | None = None) -> None:
+                 point_dof: float | None = None, point_offset: float = 0.0, repeat: float | None = None,
+                 manifold: ManifoldModel | None = None, surface: SurfacePoints | None = None) -> None:
         self.model, self.radius, self.grid, self.distances = model, radius, grid, distances
         self.miss_probability, self.point_std, self.outlier = miss_probability, point_std, outlier
         self.point_dof, self.point_offset = point_dof, point_offset
         #: A touch this close [m] to an earlier one repeats its isolation error (default: two point stds).
         self.repeat = 2.0 * point_std if repeat is None else repeat
         self.n_particles, self.rng, self.kappa = particles, rng, direction_kappa
+        #: The touch likelihood from the robot's geometry (:mod:`wbloc.sensing.manifold`), if given; else the
+        #: isolated point's alone.
+        self.manifold, self._surface = manifold, surface
+        if manifold is not None and surface is None:
+            raise ValueError("a belief on the contact manifold needs the robot's surface samples")
         # a centre this close to a link has the ball pressed into it (less the distance lookup's error)
         self.limit = radius - noticed - 0.5 * math.sqrt(3.0) * distances.spacing
         check_radius(radius, grid.cell, distances.reach, distances.spacing, noticed)
@@ -366,7 +409,8 @@ class Belief:
         self.evidence: list[tuple[np.ndarray, np.ndarray]] = []
         self.mass_swept = 0.0  # prior mass taken by free space (before the first touch)
         self._carves = 0
-        self._poses: list[tuple[np.ndarray, np.ndarray]] = []  # link poses since the first touch, every few
+        self._poses: list[tuple[np.ndarray, np.ndarray]] = []  # link poses replayed on new particles, every few
+        self._manifolds: list[ContactManifold] = []  # each touch of the evidence on the manifold
         self._links = list(range(1, N_LINKS + 1))
         r = radius / grid.cell
         span = np.arange(-int(r), int(r) + 1)
@@ -384,6 +428,10 @@ class Belief:
         if not self.particles:
             self.mass_swept += removed * (1.0 - self.mass_swept)
             self._normalise(self.cell_weights)
+            if self.manifold is not None:  # free space from t = 0 on the particles to come
+                self._carves += 1
+                if self._carves % REPLAY_EVERY == 0:
+                    self._poses.append((states.rotation.copy(), states.origin.copy()))
             return removed
         self._normalise(self.cell_weights)
         removed = carve_points(self.points, self.weights, self._swept, states.rotation, states.origin,
@@ -395,8 +443,9 @@ class Belief:
             self._poses.append((states.rotation.copy(), states.origin.copy()))
         return removed
 
-    def touch(self, point: np.ndarray, normal: np.ndarray) -> bool:
-        """A touch isolated at ``point`` (3,) [m] with outward unit ``normal`` (3,); whether it is new evidence.
+    def touch(self, point: np.ndarray, normal: np.ndarray, q: np.ndarray | None = None) -> bool:
+        """A touch isolated at ``point`` (3,) [m] with outward unit ``normal`` (3,), measured at configuration
+        ``q`` (needed on the contact manifold); whether it is new evidence.
 
         A touch within ``repeat`` of an earlier touch's point repeats its (shared) isolation error and
         is not counted twice. New evidence redraws the particles from the posterior: importance
@@ -407,8 +456,26 @@ class Belief:
         if any(distance(point, p) < self.repeat for p, _ in self.evidence):
             return False
         self.evidence.append((point.copy(), normal / norm(normal)))
+        if self.manifold is not None:
+            if q is None:
+                raise ValueError("a touch on the contact manifold needs the configuration it was measured at")
+            self._manifolds.append(self._contact_manifold(point, self.evidence[-1][1], q))
         self._redraw()
         return True
+
+    def _contact_manifold(self, point: np.ndarray, normal: np.ndarray, q: np.ndarray) -> ContactManifold:
+        states = self.model.link_states(q, self._links, np.zeros((N_LINKS, 3)))
+        rot, origin, d = states.rotation.copy(), states.origin.copy(), self.distances
+
+        def distance_to_robot(centres: np.ndarray) -> np.ndarray:
+            return robot_distance(np.ascontiguousarray(centres), rot, origin, d.values, d.offset, d.shape, d.lower,
+                                  d.spacing, d.reach)
+
+        def inside(centres: np.ndarray) -> np.ndarray:
+            return np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
+
+        return ContactManifold(rot, origin, point, normal, self.radius, self.manifold, distance_to_robot,
+                               self._surface, inside, self._volume)
 
     def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray,
                       folded: bool = False) -> np.ndarray:
@@ -451,37 +518,62 @@ class Belief:
         return np.where(inside, self.cell_weights[cell] / self._cell_volume[cell], 0.0)
 
     def log_posterior(self, centres: np.ndarray) -> np.ndarray:
-        """log of the carved cells' density times every touch's likelihood, at centres (M, 3)."""
+        """log of the prior times every touch's likelihood, at centres (M, 3): the prior the carved cells'
+        density, or on the contact manifold (whose free space is replayed on the particles from t = 0) the
+        uniform one."""
         with np.errstate(divide="ignore"):
-            out = log(self.cell_density(centres))
-            for point, normal in self.evidence:
-                out += log(self.likelihood(centres, point, normal))
+            if self.manifold is None:
+                out = log(self.cell_density(centres))
+                for point, normal in self.evidence:
+                    out += log(self.likelihood(centres, point, normal))
+                return out
+            out = log(np.where(self._cell_of(centres)[1], 1.0 / self._volume, 0.0))
+            for touch in self._manifolds:
+                out += log(touch.likelihood(centres))
         return out
 
-    def _redraw(self) -> None:
-        """Particles from a mixture of the cells, the touches' shells and (from the second touch on) a
-        Gaussian about the belief so far, weighted by the posterior over the mixture's density; a particle
-        in a cell already swept is marked swept."""
-        n, shells = self.n_particles, self.evidence[-SHELLS:]
+    def rejuvenate(self) -> None:
+        """Particles drawn afresh, mostly about the belief so far (REJUVENATE_SHARES, the Gaussian's covariance
+        inflated by REJUVENATE_INFLATE): importance sampling again from a proposal nearer the posterior,
+        for more effective samples where the belief concentrates."""
+        if self.particles:
+            self._redraw(REJUVENATE_SHARES, REJUVENATE_INFLATE)
+
+    def _redraw(self, shares: tuple[float, float, float] = (SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS),
+                inflate: float = GAUSS_INFLATE) -> None:
+        """Particles from a mixture (``shares``) of the cells, the touches' shells and (from the second touch
+        on) a Gaussian about the belief so far (its covariance times ``inflate``, plus the touch's squared
+        scale), weighted by the posterior over the mixture's density; a particle in a cell already swept
+        is marked swept."""
+        n = self.n_particles
+        shells = self.evidence[-SHELLS:] if self.manifold is None else self._manifolds[-SHELLS:]
         gauss = None
         if self.particles:
             mean = self.mean
             offset = self.points - mean
-            cov = GAUSS_INFLATE * weighted_sum(self.weights, offset[:, :, None] * offset[:, None, :]) + \
-                self.point_std**2 * np.eye(3)
+            cov = inflate * weighted_sum(self.weights, offset[:, :, None] * offset[:, None, :]) + \
+                self.touch_scale**2 * np.eye(3)
             gauss = (mean, cholesky3(cov))
-        shares = [SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS] if gauss is not None else [SHARE_CELLS, 1 - SHARE_CELLS, 0.0]
+        shares = list(shares) if gauss is not None else [shares[0], 1 - shares[0], 0.0]
         counts = self.rng.multinomial(n, [shares[0]] + [shares[1] / len(shells)] * len(shells) + [shares[2]])
         cell = self.rng.choice(len(self.cells), size=counts[0], p=self.cell_weights)
         parts = [self._cell_lo[cell] + self.rng.random((counts[0], 3)) * (self._cell_hi[cell] - self._cell_lo[cell])]
-        for (point, normal), m in zip(shells, counts[1:-1]):
+        for shell, m in zip(shells, counts[1:-1]):
+            if self.manifold is not None:
+                parts.append(shell.draw(self.rng, m))
+                continue
+            point, normal = shell
             radius = self._radial_draws(m)
             parts.append(point + np.abs(radius)[:, None] * sample_vmf(self.rng, normal, self.kappa, m))
         if gauss is not None:
             parts.append(gauss[0] + matmul(self.rng.standard_normal((counts[-1], 3)), gauss[1].T))
         points = np.concatenate(parts)
         proposal = shares[0] * self.cell_density(points)
-        for point, normal in shells:
+        for shell in shells:
+            if self.manifold is not None:
+                proposal += shares[1] / len(shells) * shell.proposal_density(points)
+                continue
+            point, normal = shell
             proposal += shares[1] / len(shells) * self.touch_density(points, point, normal)
             if self.point_dof is not None:  # a t draw below -radius lands on the other side (its |radius|)
                 proposal += shares[1] / len(shells) * self.touch_density(points, point, normal, folded=True)
@@ -498,9 +590,12 @@ class Belief:
             weights[:counts[0]] = 1.0
         self.points = np.ascontiguousarray(points)
         self.weights = weights
-        self._swept = self._cell_swept[self._cell_of(points)[0]].copy()
+        # free space: the cells' before the first touch (a particle in a swept cell was lowered with it), on the
+        # contact manifold every pose kept from t = 0; then the poses kept since
+        self._swept = self._cell_swept[self._cell_of(points)[0]].copy() if self.manifold is None else \
+            np.zeros(len(points), dtype=np.bool_)
         d = self.distances
-        for rot, origin in self._poses:  # free space seen since the first touch, on the new particles
+        for rot, origin in self._poses:
             carve_points(self.points, self.weights, self._swept, rot, origin, d.values, d.offset, d.shape, d.lower,
                          d.spacing, d.reach, self.limit, self.miss_probability)
         self.weights = self.weights / self.weights.sum()
@@ -516,6 +611,17 @@ class Belief:
     @property
     def mean(self) -> np.ndarray:
         return weighted_sum(self.weights, self.points)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(3, 3) the belief's covariance [m^2]."""
+        offset = self.points - self.mean
+        return weighted_sum(self.weights / self.weights.sum(), offset[:, :, None] * offset[:, None, :])
+
+    @property
+    def touch_scale(self) -> float:
+        """The scale of a touch's error along its normal [m]: the distance off the manifold's, or the radial."""
+        return self.point_std if self.manifold is None else self.manifold.surface_std
 
     def credible_radius(self, level: float = 0.95) -> float:
         """The radius about the mean that holds ``level`` of the belief [m] (grid cells count at their centre)."""
