@@ -63,6 +63,7 @@ RUNS: dict[str, Run] = {
     "belief": Run(("run", "--variant", "links5-7", *_BELIEF, "--out", "{out}"), figures={
         "belief-calibration.png": "belief_calibration.png", "belief-touches.png": "belief_touches.png"}),
     "belief-spread": Run(("run", *_BELIEF, "--set", 'belief.probe_rule="spread"', "--out", "{out}")),
+    "belief-99": Run(("run", *_BELIEF, "--set", "belief.claim_level=0.99", "--out", "{out}")),
     "belief-isolation": Run(("run", *_BELIEF, "--set", 'belief.touch_model="isolation"', "--set",
                              "belief.point_std_m=0.00185", "--set", "belief.point_dof=1.4", "--set",
                              "belief.point_offset_m=-0.001", "--set", "belief.outlier=0.17", "--set",
@@ -275,7 +276,7 @@ def localization_table(results: Path, name: str = "localization", variants: list
     return "\n".join(rows) + "\n\n" + _source(results, name)
 
 
-def belief_table(results: Path, name: str = "localization") -> str:
+def belief_table(results: Path, name: str = "belief") -> str:
     """Localizing with the belief: the first touch, the claim, the error and the calibration."""
     s = _load(results, name)
     budget = s["budget_s"]
@@ -349,6 +350,66 @@ def _paired(results: Path, name: str, other: str, variant: str, key: str) -> str
         return "- (no pairs)"
     p = float(signed_rank([[d] for d in diff])[1][0])
     return f"{statistics.median(diff):+.2f} ({len(diff)} pairs, p {_p(p)})"
+
+
+def _number(row: dict, key: str) -> float | None:
+    return None if row[key] in ("", "None") else float(row[key])
+
+
+def _after_first(row: dict) -> float | None:
+    """From the first touch to the claim [s] (None if never localized)."""
+    done, first = _number(row, "time_localized_s"), _number(row, "time_s")
+    return None if done is None or first is None else done - first
+
+
+def _found_time(row: dict) -> float | None:
+    return _number(row, "time_s") if row["found"] == "True" else None
+
+
+def _paired_rows(a: dict, b: dict, value: Callable[[dict], float | None]) -> str:
+    """The median paired difference a - b of ``value`` over the trials where both have one, with the
+    Wilcoxon signed-rank p."""
+    from wbloc.batch.statistics import signed_rank
+
+    diff = []
+    for k in a:
+        if k in b and (x := value(a[k])) is not None and (y := value(b[k])) is not None:
+            diff.append(x - y)
+    if not diff:
+        return "- (no pairs)"
+    p = float(signed_rank([[d] for d in diff])[1][0]) if any(diff) else 1.0
+    return f"{statistics.median(diff):+.2f} ({len(diff)} pairs, p {_p(p)})"
+
+
+#: The belief's variants side by side on the same trials: the bundled belief, claimed at the 99 % level, with
+#: its earlier probe rule, and the earlier touch likelihood (the isolated point alone).
+BELIEF_RUNS = {"belief": "manifold, information (bundled)", "belief-99": "the same, claimed at 99 %",
+               "belief-spread": "manifold, spread", "belief-isolation": "isolation, spread (earlier)"}
+
+
+def belief_rules_table(results: Path) -> str:
+    """The bundled belief against its earlier probe rule and touch likelihood, paired on the same trials."""
+    rows = ["| variant | touch, probe rule | localized | wrong [95 %] | coverage at 50 / 80 / 90 / 95 % | touches "
+            "| first touch to localized s (median of localized) | paired - bundled: touches | paired - bundled: "
+            "first touch to localized s |", "|" + "---|" * 9]
+    bundled = _trials(results, "belief")
+    for v in ("links5-7-belief", "ee-belief"):
+        for name, label in BELIEF_RUNS.items():
+            e = _load(results, name)["variants"][v]
+            trials = {k: r for k, r in _trials(results, name).items() if k[0] == v}
+            after = [x for r in trials.values() if (x := _after_first(r)) is not None]
+            same = name == "belief"
+            rows.append(
+                f"| {v} | {label} | {e['localized']}/{e['trials']} | {_wrong(e['wrong_localizations'])} "
+                f"| {' / '.join(_share(c) for c in e['coverage'].values())} | {_f(e['touches_median'], 0)} "
+                f"| {_f(statistics.median(after) if after else None, 1)} "
+                f"| {'' if same else _paired_rows(trials, bundled, lambda r: _number(r, 'touches'))} "
+                f"| {'' if same else _paired_rows(trials, bundled, _after_first)} |")
+    plain = {(v, t): r for (v, t), r in bundled.items() if v == "links5-7"}
+    first = {("links5-7", t): r for (v, t), r in bundled.items() if v == "links5-7-belief"}
+    rows += ["", "| first touch, paired on the same trials | time to touch s, median difference |", "|---|---|",
+             f"| links5-7-belief - links5-7 (trials both found) | {_paired_rows(first, plain, _found_time)} |"]
+    return "\n".join(rows) + "\n\n" + _source(results, *BELIEF_RUNS)
 
 
 def franka_table(results: Path) -> str:
@@ -469,6 +530,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "cube": lambda r: coverage_table(r, "cube"),
     "localization": lambda r: localization_table(r),
     "belief": belief_table,
+    "belief-rules": belief_rules_table,
     "effects": effects_table,
     "franka": franka_table,
     "calibration": calibration_table,

@@ -277,12 +277,13 @@ class BeliefTracker:
         """Whether the belief localizes the ball; if not, :attr:`_spread` records whether it is too spread
         to probe around its mean."""
         belief, config = self.belief, self.config
-        localized, half = belief.credible_radii((0.95, PROBE_LEVEL))
+        levels = (config.claim_level, PROBE_LEVEL)
+        localized, half = belief.credible_radii(levels)
         for _ in range(REJUVENATIONS):
             if localized > config.tolerance_m or belief.effective_samples >= config.min_effective:
                 break
             belief.rejuvenate()
-            localized, half = belief.credible_radii((0.95, PROBE_LEVEL))
+            localized, half = belief.credible_radii(levels)
         if localized <= config.tolerance_m and belief.effective_samples >= config.min_effective:
             return True
         self._spread = half > self.config.probe_radius_m

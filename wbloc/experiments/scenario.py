@@ -351,6 +351,8 @@ class BeliefConfig(Config):
     belief's mean while half of it lies this close to the mean; a belief more
     spread (a touch it takes for an outlier) is probed at the centre the touch
     implies, a few times, then explored by HEDAC again, its target the belief.
+    claim_level: the credible level whose radius must be ``tolerance_m`` (records
+    and summaries keep reporting the 95 % radius).
     touch_model: ``isolation`` (the likelihood of the isolated point and normal
     alone, as above) or ``manifold`` (``wbloc.sensing.manifold``: the centre a
     radius off the robot's surface at the touch's configuration, the ball's
@@ -375,6 +377,7 @@ class BeliefConfig(Config):
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
     min_effective: int = bounded(0, ge=0, le=200_000)
+    claim_level: float = bounded(0.95, ge=0.5, lt=1)
     update_every: int = bounded(5, ge=1, le=1000)
     standoff_m: float = bounded(0.04, ge=0.01, le=0.3)
     probe_radius_m: float = bounded(0.05, gt=0, le=1.0)

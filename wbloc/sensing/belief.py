@@ -11,9 +11,11 @@ uses only the robot's model and its own detections:
   (1 - eps) f(|c - p| - radius - offset) vMF((c - p) / |c - p|; n, kappa) / |c - p|^2 + eps / V:
   centres about a radius out from the point, in directions about the normal, or, with an outlier's
   chance eps, a touch that says nothing (uniform over the prior box of volume V); f, the radial
-  error's density, is a normal of std sigma or a Student's t of scale sigma. A touch within
-  ``repeat`` of an earlier one (two sigma unless given) shares its isolation error and is not counted
-  again.
+  error's density, is a normal of std sigma or a Student's t of scale sigma; or, given a
+  :class:`~wbloc.sensing.manifold.ManifoldModel`, the touch from the robot's geometry at the configuration
+  measured (:mod:`wbloc.sensing.manifold`: the centre a radius off the links, where on them about the
+  centre the isolated contact implies). A touch within ``repeat`` of an earlier one (two sigma unless
+  given) shares its isolation error and is not counted again.
 
 The cells of the HEDAC field's grid that lie in the prior box carry the belief until the first touch
 and are carved throughout (a cell is lowered only when all of it is inside the swept region). From
@@ -21,8 +23,10 @@ the first touch on the belief is a set of weighted particles, redrawn at every n
 cells, the touches' shells and a Gaussian about the belief so far, and weighted by the posterior over
 that proposal (importance sampling), so that an early outlier never traps the particles; between
 touches free space lowers the particles at their own positions, and the links' poses since the
-first touch (every REPLAY_EVERY ticks) are replayed on each new set. The estimate is the particles' mean, the credible radius
-the distance from it that holds 95 % of their weight.
+first touch (on the contact manifold: since t = 0, the prior then uniform; every REPLAY_EVERY ticks)
+are replayed on each new set. :meth:`Belief.rejuvenate` draws the particles again, mostly about the
+belief so far, when they carry too few effective samples. The estimate is the particles' mean, the
+credible radius the distance from it that holds 95 % of their weight.
 The robot's links are seen through signed distances to their collision hulls, sampled on a grid
 in each link's frame (:class:`LinkDistances`).
 """
