@@ -14,7 +14,7 @@ from wbloc import Panda, load_scenario, run_trial
 from wbloc.errors import ScenarioError
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.hedac.grid import Box, Grid
-from wbloc.sensing.belief import Belief, interpolated_distance, robot_distance, signed_distance
+from wbloc.sensing.belief import REPLAY_EVERY, Belief, interpolated_distance, robot_distance, signed_distance
 from wbloc.sensing.isolation import surface_points
 from wbloc.sensing.manifold import JITTER_M, ContactManifold, ManifoldModel
 
@@ -86,13 +86,14 @@ def _manifold(model: Panda, q: np.ndarray, point: np.ndarray, normal: np.ndarray
         return np.all((c >= lo) & (c <= hi), axis=1)
 
     return ContactManifold(rot, origin, point, normal, RADIUS, MODEL, lambda c: _distance(model, q, c),
-                           builders.panda_surface(model, builders.SCENE_SPACING), inside, float(np.prod(hi - lo)))
+                           builders.panda_surface(model, builders.MANIFOLD_SPACING), inside, float(np.prod(hi - lo)),
+                           builders.link_distances(model).reach)
 
 
 def _touching(model: Panda, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A configuration, a ball centre a radius off its link 7 (in the prior box) and the contact (point, normal)."""
     rng = np.random.default_rng(seed)
-    surface = builders.panda_surface(model, builders.SCENE_SPACING)
+    surface = builders.panda_surface(model, builders.MANIFOLD_SPACING)
     lo, hi = np.array(BOX.lower) + RADIUS, np.array(BOX.upper) - RADIUS
     for attempt in range(100):
         q = _start(model, seed * 100 + attempt)
@@ -134,7 +135,7 @@ def test_a_known_centre_is_recovered_from_touches_even_with_a_mis_isolated_one(m
     the centre, its 95 % region holds it, and drawing the particles again about it moves the mean little
     and leaves more effective samples."""
     q0, centre, _, _ = _touching(model, 2)
-    surface = builders.panda_surface(model, builders.SCENE_SPACING)
+    surface = builders.panda_surface(model, builders.MANIFOLD_SPACING)
     dense = surface_points(model, 0.002, seed=7, links=(5, 6, 7))
     rng = np.random.default_rng(4)
     belief = Belief(model, BOX, RADIUS, GRID, builders.link_distances(model), miss_probability=0.05,
@@ -193,3 +194,69 @@ def test_the_isolation_belief_reproduces_its_records() -> None:
     for line in (Path(__file__).parent / "data" / "belief_isolation_t_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
         assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored
+
+
+def test_the_information_rule_measures_along_the_widest_axis_and_breaks_ties_toward_the_last_touch() -> None:
+    """variance_reduction is the linear-Gaussian fall of the covariance's trace: largest along the principal
+    axis, equal for a direction and its opposite, and (exactly) |C u|^2 / (u^T C u + sigma^2)."""
+    from wbloc.experiments.localization import variance_reduction
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T * 1e-5
+    noise = 0.002
+    values, vectors = np.linalg.eigh(cov)
+    directions = rng.normal(size=(500, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    best = variance_reduction(cov, vectors[:, -1], noise)
+    assert all(variance_reduction(cov, u, noise) <= best * (1 + 1e-12) for u in directions)
+    assert best == pytest.approx(values[-1] ** 2 / (values[-1] + noise**2), rel=1e-12)
+    u = directions[0]
+    assert variance_reduction(cov, -u, noise) == pytest.approx(variance_reduction(cov, u, noise), rel=1e-12)
+    # the posterior's trace after measuring u . c with that noise falls by exactly that much
+    h = u[None]
+    gain = cov @ h.T / (h @ cov @ h.T + noise**2)
+    after = cov - gain @ h @ cov
+    assert np.trace(cov) - np.trace(after) == pytest.approx(variance_reduction(cov, u, noise), rel=1e-9)
+
+
+def test_a_touch_on_the_manifold_needs_its_configuration_and_keeps_the_belief_unchanged_without(model: Panda) -> None:
+    """Without the configuration the touch is refused before anything is counted."""
+    belief = Belief(model, BOX, RADIUS, GRID, builders.link_distances(model), miss_probability=0.05,
+                    point_std=MODEL.point_std, outlier=MODEL.outlier, particles=500, rng=np.random.default_rng(0),
+                    point_dof=MODEL.point_dof, manifold=MODEL,
+                    surface=builders.panda_surface(model, builders.MANIFOLD_SPACING))
+    with pytest.raises(ValueError, match="configuration"):
+        belief.touch(np.array([0.5, 0.0, 0.3]), np.array([0.0, 0.0, 1.0]))
+    assert belief.touches == 0 and not belief.evidence and not belief.particles
+
+
+def test_min_effective_beyond_the_particles_is_refused() -> None:
+    base = load_scenario(SCENARIO_DIR / "localization.toml").to_dict()
+    base["belief"]["min_effective"] = base["belief"].get("particles", 4000) + 1
+    with pytest.raises(ScenarioError, match="min_effective"):
+        load_scenario(base)
+
+
+def test_free_space_before_the_first_touch_is_replayed_on_the_manifolds_particles(model: Panda) -> None:
+    """A path swept before any touch (every REPLAY_EVERY-th pose kept) lowers the particles drawn at the first
+    touch: those well inside a kept pose's links are swept, those farther than the radius from every kept
+    pose are not."""
+    q, _, point, normal = _touching(model, 3)
+    q0 = _start(model, 4)
+    path = q0 + np.arange(20)[:, None] * np.random.default_rng(4).normal(size=7) * 0.01
+    belief = Belief(model, BOX, RADIUS, GRID, builders.link_distances(model), miss_probability=0.05,
+                    point_std=MODEL.point_std, outlier=MODEL.outlier, particles=4000, rng=np.random.default_rng(0),
+                    point_dof=MODEL.point_dof, manifold=MODEL, surface=builders.panda_surface(model, 0.005))
+    for p in path:
+        belief.carve(p)
+    belief.touch(point, normal, q)
+    surface = surface_points(model, 0.003, seed=5)
+    closest = np.full(len(belief.points), np.inf)
+    for p in path[REPLAY_EVERY - 1::REPLAY_EVERY]:  # the kept poses' surfaces, densely sampled
+        rot, origin = _poses(model, p)
+        world = np.einsum("mij,mj->mi", rot[surface.link - 1], surface.local) + origin[surface.link - 1]
+        closest = np.minimum(closest, cKDTree(world).query(belief.points)[0])
+    inside, outside = closest < belief.limit - 0.003, closest > RADIUS
+    assert inside.sum() > 5 and outside.sum() > 5
+    assert np.all(belief._swept[inside]) and not np.any(belief._swept[outside])

@@ -5,7 +5,8 @@ compares the simulator's ball centre c (for fitting only) with what the robot se
 q it measured: the ball's distance off the contact manifold, d_q(c) - r (the robot's model and distance
 grids), and the distance of c from the centre the isolated contact implies, |c - (p + r n)|. Prints, for
 first touches and probes apart, the maximum-likelihood Student-t of the first (offset, scale, degrees of
-freedom) and the bivariate t plus uniform outlier (within 20 cm) of the second, as the scenario takes them.
+freedom) and the bivariate t plus uniform outlier (within MANIFOLD_REACH_M, 40 cm) of the second, as the
+scenario takes them.
 
     python tools/fit_touch.py --seed 1 --trials 40 [--workers 2] [--set KEY=VALUE ...]
 """
@@ -72,7 +73,8 @@ def fit_along(distance: np.ndarray) -> tuple[float, float, float]:
     def nll(p: np.ndarray) -> float:
         s, nu, eps = math.exp(p[0]), math.exp(p[1]), 1.0 / (1.0 + math.exp(-p[2]))
         h = np.exp(-0.5 * (nu + 2) * np.log1p((distance / s) ** 2 / nu)) / (2 * math.pi * s * s)
-        return -float(np.sum(np.log((1 - eps) * h + eps / (math.pi * MANIFOLD_REACH_M**2))))
+        outlier = np.where(distance <= MANIFOLD_REACH_M, eps / (math.pi * MANIFOLD_REACH_M**2), 0.0)
+        return -float(np.sum(np.log((1 - eps) * h + outlier)))
 
     r = optimize.minimize(nll, [math.log(0.005), 0.0, -2.0], method="Nelder-Mead",
                           options={"maxiter": 4000, "xatol": 1e-6, "fatol": 1e-8})

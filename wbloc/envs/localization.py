@@ -7,8 +7,8 @@ experiment; the robot's own detection ends it (no simulator truth):
 - ``Touch``: the variant ``links5-7``; terminated at the first detected touch
   on the ball. ``Localize``: the belief variant ``links5-7-belief``; after the
   first touch the robot's own probes touch the ball again (they drive, and the
-  action is not used, while one is under way) until the belief's 95 % credible
-  radius is ``belief.tolerance_m``: terminated then. Both are truncated at the
+  action is not used, while one is under way) until the belief localizes the
+  ball (``belief.tolerance_m``, ``claim_level``, ``min_effective``): terminated then. Both are truncated at the
   scenario's budget (6000 ticks for the bundled 120 s at 50 Hz).
 - action (``spaces="normalized"``, the default): 7 float32 in [-1, 1], the
   commanded joint velocities as fractions of their limits; ``spaces="raw"``:

@@ -43,6 +43,9 @@ if TYPE_CHECKING:
 POINT_VOLUME = 1e-6
 #: Spacing [m] of the surface samples the robot uses for the distance between its links.
 SCENE_SPACING = 0.01
+#: The surface samples a belief on the contact manifold draws from [m]: 5 mm apart, moved a radius out and
+#: jittered within 8 mm (wbloc.sensing.manifold.JITTER_M), they reach 98 % of links 5-7's manifold (1 cm: 73 %).
+MANIFOLD_SPACING = 0.005
 
 #: The built-in policies by name.
 POLICIES: dict[str, PolicyFactory] = {"hedac": Explorer.from_context, "random": RandomExplorer.from_context,
@@ -169,7 +172,7 @@ def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> B
     if b.touch_model == "manifold":
         manifold = ManifoldModel(b.surface_offset_m, b.surface_std_m, b.surface_dof, b.point_std_m,
                                  float(b.point_dof), b.outlier, b.spurious)
-        surface = panda_surface(model, SCENE_SPACING)
+        surface = panda_surface(model, MANIFOLD_SPACING)
     return Belief(model, scenario.target_box(), scenario.ball.radius, scenario.grid.grid(), link_distances(model),
                   miss_probability=b.miss_probability, point_std=b.point_std_m, outlier=b.outlier,
                   particles=b.particles, rng=rng, point_dof=b.point_dof, point_offset=b.point_offset_m,

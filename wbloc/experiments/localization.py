@@ -59,13 +59,18 @@ PROBE_GAIN = 10.0  # [1/s] toward the waypoint, within the leg's speed
 PROBE_ACCEL = 2.0  # [m/s^2]
 PROBE_ANGLE_DEG = 90.0
 #: The angles from the last touch of the directions the ``information`` rule chooses among (8 around each).
-INFORMATION_ANGLES_DEG = (45.0, 90.0, 135.0)
+INFORMATION_ANGLES_DEG = (45.0, 90.0)
+#: Scores within this share of the best count as a tie (a direction and its opposite score alike): the
+#: first, nearest the last touch, is taken; a belief with less variance than INFORMATION_FLOOR_M2 is
+#: probed by the ``spread`` rule.
+INFORMATION_TIE, INFORMATION_FLOOR_M2 = 1e-6, 1e-12
 PROBE_PAST_M = 0.015
 #: The share of the belief that must lie within ``probe_radius_m`` of its mean for it to be probed around.
 PROBE_LEVEL = 0.5
 #: Probes around the centre the last touch alone implies, when the belief is more spread, before HEDAC explores.
 SPREAD_PROBES = 3
-#: Fresh draws of the particles about the belief, at most, while a belief small enough has too few effective samples.
+#: Fresh draws of the particles about the belief, at most, per touch, while a belief small enough has too few
+#: effective samples (between touches free space only lowers particles: more draws would replay every pose again).
 REJUVENATIONS = 3
 
 Detector = ContactDetector | TorqueDetector | ProprioceptiveDetector
@@ -185,10 +190,12 @@ class BeliefTracker:
     Every control tick the free space at the measured configuration; every touch
     on the ball; for a belief variant (``field`` given, ``localize``) the HEDAC
     target from the belief every ``update_every`` ticks until the first touch,
-    then, while the 95 % credible radius is above the tolerance, probes
+    then, until the belief localizes the ball (its ``claim_level`` credible
+    radius within the tolerance, with ``min_effective`` effective samples: the
+    particles drawn again, up to REJUVENATIONS times a touch, while short), probes
     (:class:`Probe`): the touched point backs off along the normal and comes at
-    the believed centre from the direction, PROBE_ANGLE_DEG from the last touch,
-    that is farthest from all the directions tried. A belief too spread to probe
+    the believed centre from the direction the probe rule picks
+    (:meth:`_plan`). A belief too spread to probe
     around (less than PROBE_LEVEL of it within ``probe_radius_m`` of its mean: a
     touch it takes for an outlier) is probed around the centre the last new
     touch alone implies (kept in the prior box), SPREAD_PROBES times (a probe
@@ -213,6 +220,7 @@ class BeliefTracker:
         self._tried: list[np.ndarray] = []  # surface directions (from the believed centre) probed or touched
         self._ticks = 0
         self._spread = False  # the belief is too spread to probe around its mean
+        self._rejuvenations = 0  # draws about the belief since the last touch
         self._spread_probes = 0  # probes planned while spread since the last new evidence (given up ones too)
         self._implied = np.zeros(3)  # the centre the last new evidence alone implies (in the prior box)
         #: The belief's grid weights at a few moments before the first touch (time, weights), for figures.
@@ -254,6 +262,7 @@ class BeliefTracker:
         if not self.belief.particles:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
         new = self.belief.touch(touch.point, touch.normal, q)
+        self._rejuvenations = 0
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         towards = touch.point - self.belief.mean
         self.history.append((touch.time_s, self.belief.credible_radius(), float(new),
@@ -279,10 +288,11 @@ class BeliefTracker:
         belief, config = self.belief, self.config
         levels = (config.claim_level, PROBE_LEVEL)
         localized, half = belief.credible_radii(levels)
-        for _ in range(REJUVENATIONS):
+        while self._rejuvenations < REJUVENATIONS:
             if localized > config.tolerance_m or belief.effective_samples >= config.min_effective:
                 break
             belief.rejuvenate()
+            self._rejuvenations += 1
             localized, half = belief.credible_radii(levels)
         if localized <= config.tolerance_m and belief.effective_samples >= config.min_effective:
             return True
@@ -310,7 +320,9 @@ class BeliefTracker:
 
     def _plan(self, q: np.ndarray) -> None:
         """The next probe: from where the last touched point is, out and around the believed ball to the
-        untried direction farthest from those tried, then in at the centre."""
+        direction the probe rule picks (``spread``: of those PROBE_ANGLE_DEG from the last touch, the farthest
+        from those tried; ``information``: of those INFORMATION_ANGLES_DEG from it, the one whose touch would
+        lower the belief's variance most), then in at the centre."""
         if self._last is None:
             return
         if self._spread:
@@ -327,22 +339,24 @@ class BeliefTracker:
         stand = radius + self.config.standoff_m
         informed = self.config.probe_rule == "information" and not self._spread
         if informed:
-            candidates = np.concatenate([probe_directions(u0, np.radians(a)) for a in INFORMATION_ANGLES_DEG])
             cov, noise = self.belief.covariance, self.belief.touch_scale
-        else:
-            candidates = probe_directions(u0, np.radians(PROBE_ANGLE_DEG))
-        best, score = None, -np.inf
-        for u1 in candidates:
+            informed = cov[0, 0] + cov[1, 1] + cov[2, 2] >= INFORMATION_FLOOR_M2
+        angles = INFORMATION_ANGLES_DEG if informed else (PROBE_ANGLE_DEG,)
+        reachable, scores = [], []
+        for u1 in np.concatenate([probe_directions(u0, np.radians(a)) for a in angles]):
             start = centre + stand * u1
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
-            if informed:  # the expected fall of the belief's variance from a touch that measures u1 . c
-                s = variance_reduction(cov, u1, noise)
-            else:
-                s = -np.max(matmul(tried, u1))  # the farthest (in angle) from every direction tried
-            if s > score:
-                best, score = u1, s
+            reachable.append(u1)
+            # the expected fall of the belief's variance from a touch that measures u1 . c; or the farthest
+            # (in angle) from every direction tried
+            scores.append(variance_reduction(cov, u1, noise) if informed else -np.max(matmul(tried, u1)))
+        best = None
+        if reachable:
+            top = max(scores)
+            tie = INFORMATION_TIE * abs(top) if informed else 0.0
+            best = reachable[next(k for k, v in enumerate(scores) if v >= top - tie)]
         if best is None:
             best = u0
         self._tried.append(best * radius)

@@ -389,6 +389,9 @@ class BeliefConfig(Config):
     spurious: float = bounded(0.01, ge=0, lt=1)
 
     def check(self) -> None:
+        if self.min_effective > self.particles:
+            raise ScenarioError(f"at most particles ({self.particles}): the belief could never say localized",
+                                "min_effective")
         if self.touch_model == "manifold" and self.point_dof is None:
             raise ScenarioError("needed with touch_model = \"manifold\" (the error along the manifold)", "point_dof")
 

@@ -456,13 +456,13 @@ class Belief:
         sampling from the cells and from each touch's shell, weighted exactly (:meth:`log_posterior`).
         """
         point, normal = np.asarray(point, dtype=float), np.asarray(normal, dtype=float)
+        if self.manifold is not None and q is None:
+            raise ValueError("a touch on the contact manifold needs the configuration it was measured at")
         self.touches += 1
         if any(distance(point, p) < self.repeat for p, _ in self.evidence):
             return False
         self.evidence.append((point.copy(), normal / norm(normal)))
         if self.manifold is not None:
-            if q is None:
-                raise ValueError("a touch on the contact manifold needs the configuration it was measured at")
             self._manifolds.append(self._contact_manifold(point, self.evidence[-1][1], q))
         self._redraw()
         return True
@@ -479,7 +479,7 @@ class Belief:
             return np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
 
         return ContactManifold(rot, origin, point, normal, self.radius, self.manifold, distance_to_robot,
-                               self._surface, inside, self._volume)
+                               self._surface, inside, self._volume, d.reach)
 
     def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray,
                       folded: bool = False) -> np.ndarray:
@@ -547,8 +547,8 @@ class Belief:
                 inflate: float = GAUSS_INFLATE) -> None:
         """Particles from a mixture (``shares``) of the cells, the touches' shells and (from the second touch
         on) a Gaussian about the belief so far (its covariance times ``inflate``, plus the touch's squared
-        scale), weighted by the posterior over the mixture's density; a particle in a cell already swept
-        is marked swept."""
+        scale), weighted by the posterior over the mixture's density; then free space: a particle in a cell
+        already swept is marked swept (on the contact manifold: the poses kept from t = 0 are replayed)."""
         n = self.n_particles
         shells = self.evidence[-SHELLS:] if self.manifold is None else self._manifolds[-SHELLS:]
         gauss = None

@@ -12,7 +12,8 @@ likelihood of a centre is
   kinematic, grid and timing errors its scale), a density along the manifold's normal;
 - h: the bivariate Student's t of the centre's distance from the one the isolation implies, a density
   over the manifold; eps: the chance the isolation is off (a wrong link or spot): then anywhere on the
-  manifold within R of that centre, uniformly;
+  manifold within R of that centre, uniformly; a centre at the distance grids' reach or farther from
+  every link is off the manifold (g = 0);
 - s: the chance the touch was not the ball at all (uniform over the prior box of volume V).
 
 Each factor is a density over its own dimensions, so g h is one over space where the manifold is
@@ -34,9 +35,9 @@ from wbloc.portable import exp, log, matmul
 from wbloc.sensing.isolation import SurfacePoints
 
 #: How far the manifold's centres are drawn from the centre the isolation implies [m] (its outlier's R).
-MANIFOLD_REACH_M = 0.2
+MANIFOLD_REACH_M = 0.4
 #: Each manifold draw: a surface sample's centre jittered uniformly within this radius [m].
-JITTER_M = 0.004
+JITTER_M = 0.008
 #: The share of the draws from the manifold's centres within NEAR_M of the implied centre (the rest: all).
 NEAR_SHARE, NEAR_M = 0.7, 0.02
 
@@ -76,14 +77,14 @@ class ContactManifold:
 
     rot (L, 3, 3), origin (L, 3): the links' poses at the touch's configuration, by the robot's model;
     point, normal (3,): the isolated contact; distance: the distance to the posed links of world points
-    (M, 3) -> (M,) [m]; surface: the robot's surface samples (link frames); inside: whether centres lie
+    (M, 3) -> (M,) [m], at most ``reach``; surface: the robot's surface samples (link frames); inside: whether centres lie
     in the prior box; volume [m^3]: its volume.
     """
 
     def __init__(self, rot: np.ndarray, origin: np.ndarray, point: np.ndarray, normal: np.ndarray,
-                 radius: float, model: ManifoldModel, distance, surface: SurfacePoints, inside, volume: float
-                 ) -> None:
-        self.point, self.normal, self.radius, self.model = point, normal, radius, model
+                 radius: float, model: ManifoldModel, distance, surface: SurfacePoints, inside, volume: float,
+                 reach: float) -> None:
+        self.point, self.normal, self.radius, self.model, self.reach = point, normal, radius, model, reach
         self._distance, self._inside, self._volume = distance, inside, volume
         self.implied = point + radius * normal
         row = surface.link - 1
@@ -112,9 +113,10 @@ class ContactManifold:
         m = self.model
         off = self.off_manifold(centres) if off is None else off
         g = student_t((off - m.surface_offset) / m.surface_std, m.surface_dof) / m.surface_std
+        g = np.where(off + self.radius < self.reach, g, 0.0)  # beyond the grids' reach: no link near
         along = np.sqrt(squared_length(centres - self.implied))
         h = (1.0 - m.outlier) * bivariate_t(along, m.point_std, m.point_dof) + \
-            m.outlier / (math.pi * MANIFOLD_REACH_M**2)
+            np.where(along <= MANIFOLD_REACH_M, m.outlier / (math.pi * MANIFOLD_REACH_M**2), 0.0)
         return (1.0 - m.spurious) * g * h + m.spurious / self._volume
 
     def draw(self, rng: np.random.Generator, count: int) -> np.ndarray:
