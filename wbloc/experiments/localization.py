@@ -67,6 +67,9 @@ INFORMATION_TIE, INFORMATION_FLOOR_M2 = 1e-6, 1e-12
 PROBE_PAST_M = 0.015
 #: The share of the belief that must lie within ``probe_radius_m`` of its mean for it to be probed around.
 PROBE_LEVEL = 0.5
+#: Information rule: a probe given up is not planned again within this angle of its direction until the next
+#: touch (cosine).
+BLOCKED_COS = math.cos(math.radians(30.0))
 #: Probes around the centre the last touch alone implies, when the belief is more spread, before HEDAC explores.
 SPREAD_PROBES = 3
 #: Fresh draws of the particles about the belief, at most, per touch, while a belief small enough has too few
@@ -218,6 +221,8 @@ class BeliefTracker:
         self._probe: Probe | None = None
         self._last: tuple[int, np.ndarray] | None = None  # (link, point in its frame) of the last touch
         self._tried: list[np.ndarray] = []  # surface directions (from the believed centre) probed or touched
+        self._blocked: list[np.ndarray] = []  # unit directions of probes given up since the last touch
+        self._heading = np.zeros(3)  # the unit direction the probe under way comes in from
         self._ticks = 0
         self._spread = False  # the belief is too spread to probe around its mean
         self._rejuvenations = 0  # draws about the belief since the last touch
@@ -255,6 +260,8 @@ class BeliefTracker:
             if update and self._gauge():
                 self.localized_s = time_s  # free space alone narrowed it down
             elif not self.exploring and (self._probe is None or self._probe.done):
+                if self._probe is not None:  # through the believed ball and nothing met: a new look
+                    self.belief.new_look()
                 self._plan(q)
 
     def on_touch(self, touch: Touch, q: np.ndarray) -> bool:
@@ -263,6 +270,7 @@ class BeliefTracker:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
         new = self.belief.touch(touch.point, touch.normal, q)
         self._rejuvenations = 0
+        self._blocked.clear()
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         towards = touch.point - self.belief.mean
         self.history.append((touch.time_s, self.belief.credible_radius(), float(new),
@@ -348,6 +356,8 @@ class BeliefTracker:
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
+            if informed and any(float(u1 @ b) > BLOCKED_COS for b in self._blocked):  # its way met something
+                continue  # (the spread rule moves on by itself: a probe given up counts as tried)
             reachable.append(u1)
             # the expected fall of the belief's variance from a touch that measures u1 . c; or the farthest
             # (in angle) from every direction tried
@@ -360,6 +370,7 @@ class BeliefTracker:
         if best is None:
             best = u0
         self._tried.append(best * radius)
+        self._heading = best
         middle = u0 + best
         middle = middle / norm(middle) if norm(middle) > 1e-6 else best
         waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * middle, centre + stand * best,
@@ -368,7 +379,9 @@ class BeliefTracker:
 
     def on_other(self) -> None:
         """A detection that was not the ball (the floor, the robot itself), or a threshold crossed with
-        no contact held: give up the probe under way."""
+        no contact held: give up the probe under way, and directions near its own until the next touch."""
+        if self._probe is not None:
+            self._blocked.append(self._heading)
         self._probe = None
 
     def command(self, q: np.ndarray) -> np.ndarray | None:

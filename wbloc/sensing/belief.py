@@ -57,8 +57,12 @@ SPACING_M, REACH_M, NOTICED_M = 0.005, 0.04, 0.003
 #: about the belief so far (its covariance inflated by GAUSS_INFLATE, plus point_std^2).
 SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS = 0.15, 0.45, 0.4
 GAUSS_INFLATE = 4.0
-#: A rejuvenation's shares (cells, shells, Gaussian) and the Gaussian's inflation.
-REJUVENATE_SHARES, REJUVENATE_INFLATE = (0.05, 0.15, 0.8), 2.0
+#: A rejuvenation's shares (cells, shells, Gaussian), the Gaussian's inflation and its least std [m] (not a
+#: touch's scale: after many touches the belief is narrower than one touch's error).
+REJUVENATE_SHARES, REJUVENATE_INFLATE, REJUVENATE_FLOOR_M = (0.05, 0.15, 0.8), 2.0, 0.0002
+#: On the contact manifold, particles whose mass free space has lowered below this share of what they held
+#: when drawn are drawn again (the set no longer holds the posterior: probes met nothing where it was).
+REDRAW_HELD = 0.1
 #: Every this many ticks after the first touch the links' poses are kept, and replayed on redrawn particles.
 REPLAY_EVERY = 5
 
@@ -412,8 +416,10 @@ class Belief:
         self.touches = 0
         self.evidence: list[tuple[np.ndarray, np.ndarray]] = []
         self.mass_swept = 0.0  # prior mass taken by free space (before the first touch)
+        self._held = 1.0  # the particles' mass free space has left them since they were drawn
         self._carves = 0
-        self._poses: list[tuple[np.ndarray, np.ndarray]] = []  # link poses replayed on new particles, every few
+        #: Link poses replayed on new particles, every few, per look: free space lowers a particle once a look.
+        self._looks: list[list[tuple[np.ndarray, np.ndarray]]] = [[]]
         self._manifolds: list[ContactManifold] = []  # each touch of the evidence on the manifold
         self._links = list(range(1, N_LINKS + 1))
         r = radius / grid.cell
@@ -435,7 +441,7 @@ class Belief:
             if self.manifold is not None:  # free space from t = 0 on the particles to come
                 self._carves += 1
                 if self._carves % REPLAY_EVERY == 0:
-                    self._poses.append((states.rotation.copy(), states.origin.copy()))
+                    self._looks[-1].append((states.rotation.copy(), states.origin.copy()))
             return removed
         self._normalise(self.cell_weights)
         removed = carve_points(self.points, self.weights, self._swept, states.rotation, states.origin,
@@ -443,8 +449,12 @@ class Belief:
                                self.miss_probability)
         self._normalise(self.weights)
         self._carves += 1
-        if self._carves % REPLAY_EVERY == 0:
-            self._poses.append((states.rotation.copy(), states.origin.copy()))
+        self._held *= 1.0 - removed
+        stale = self.manifold is not None and self._held < REDRAW_HELD
+        if self._carves % REPLAY_EVERY == 0 or stale:  # a redraw replays this pose too
+            self._looks[-1].append((states.rotation.copy(), states.origin.copy()))
+        if stale:
+            self._redraw()
         return removed
 
     def touch(self, point: np.ndarray, normal: np.ndarray, q: np.ndarray | None = None) -> bool:
@@ -536,18 +546,26 @@ class Belief:
                 out += log(touch.likelihood(centres))
         return out
 
+    def new_look(self) -> None:
+        """On the contact manifold, with particles: free space from now on is a new look (a probe that went
+        through the believed ball and met nothing), lowering each particle once more by the miss
+        probability; passing sweeps of one look are not independent, deliberate looks are."""
+        if self.manifold is not None and self.particles:
+            self._looks.append([])
+            self._swept = np.zeros(len(self.points), dtype=np.bool_)
+
     def rejuvenate(self) -> None:
         """Particles drawn afresh, mostly about the belief so far (REJUVENATE_SHARES, the Gaussian's covariance
         inflated by REJUVENATE_INFLATE): importance sampling again from a proposal nearer the posterior,
         for more effective samples where the belief concentrates."""
         if self.particles:
-            self._redraw(REJUVENATE_SHARES, REJUVENATE_INFLATE)
+            self._redraw(REJUVENATE_SHARES, REJUVENATE_INFLATE, REJUVENATE_FLOOR_M)
 
     def _redraw(self, shares: tuple[float, float, float] = (SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS),
-                inflate: float = GAUSS_INFLATE) -> None:
+                inflate: float = GAUSS_INFLATE, floor: float | None = None) -> None:
         """Particles from a mixture (``shares``) of the cells, the touches' shells and (from the second touch
-        on) a Gaussian about the belief so far (its covariance times ``inflate``, plus the touch's squared
-        scale), weighted by the posterior over the mixture's density; then free space: a particle in a cell
+        on) a Gaussian about the belief so far (its covariance times ``inflate``, plus ``floor`` squared: by
+        default the touch's scale), weighted by the posterior over the mixture's density; then free space: a particle in a cell
         already swept is marked swept (on the contact manifold: the poses kept from t = 0 are replayed)."""
         n = self.n_particles
         shells = self.evidence[-SHELLS:] if self.manifold is None else self._manifolds[-SHELLS:]
@@ -555,8 +573,8 @@ class Belief:
         if self.particles:
             mean = self.mean
             offset = self.points - mean
-            cov = inflate * weighted_sum(self.weights, offset[:, :, None] * offset[:, None, :]) + \
-                self.touch_scale**2 * np.eye(3)
+            floor = self.touch_scale if floor is None else floor
+            cov = inflate * weighted_sum(self.weights, offset[:, :, None] * offset[:, None, :]) + floor**2 * np.eye(3)
             gauss = (mean, cholesky3(cov))
         shares = list(shares) if gauss is not None else [shares[0], 1 - shares[0], 0.0]
         counts = self.rng.multinomial(n, [shares[0]] + [shares[1] / len(shells)] * len(shells) + [shares[2]])
@@ -595,15 +613,17 @@ class Belief:
         self.points = np.ascontiguousarray(points)
         self.weights = weights
         # free space: the cells' before the first touch (a particle in a swept cell was lowered with it), on the
-        # contact manifold every pose kept from t = 0; then the poses kept since
-        self._swept = self._cell_swept[self._cell_of(points)[0]].copy() if self.manifold is None else \
-            np.zeros(len(points), dtype=np.bool_)
+        # contact manifold every pose kept from t = 0, each look's apart; then the poses kept since
         d = self.distances
-        for rot, origin in self._poses:
-            carve_points(self.points, self.weights, self._swept, rot, origin, d.values, d.offset, d.shape, d.lower,
-                         d.spacing, d.reach, self.limit, self.miss_probability)
+        for k, look in enumerate(self._looks):
+            self._swept = self._cell_swept[self._cell_of(points)[0]].copy() if self.manifold is None and k == 0 \
+                else np.zeros(len(points), dtype=np.bool_)
+            for rot, origin in look:
+                carve_points(self.points, self.weights, self._swept, rot, origin, d.values, d.offset, d.shape,
+                             d.lower, d.spacing, d.reach, self.limit, self.miss_probability)
         self.weights = self.weights / self.weights.sum()
         self.particles = True
+        self._held = 1.0
 
     @staticmethod
     def _normalise(weights: np.ndarray) -> None:
