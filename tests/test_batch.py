@@ -181,12 +181,16 @@ def test_two_resumes_at_once_run_each_trial_once(small_scenario, tmp_path) -> No
 
 
 def test_a_full_disk_ends_the_run_with_the_count_of_safe_records(small_scenario, tmp_path) -> None:
-    path = small_scenario("planar_x_global", steps=10, trials=10)
-    out = tmp_path / "run"
+    path = small_scenario("planar_x_global", steps=10, trials=20)
+    out, reference = tmp_path / "run", tmp_path / "reference"
+    assert main(["run", str(path), "--out", str(reference), "--quiet"]) == 0
+    # files fail beyond a size that run.json and scenario.toml keep to and trials.jsonl passes midway
+    limit = max((reference / n).stat().st_size for n in ("run.json", "scenario.toml")) + 1000
+    assert limit < (reference / "trials.jsonl").stat().st_size
 
-    def small_files() -> None:  # writes beyond 3000 bytes fail (EFBIG) as on a full disk
+    def small_files() -> None:  # writes beyond ``limit`` bytes fail (EFBIG) as on a full disk
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (3000, 3000))
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
     done = subprocess.run([sys.executable, "-m", "wbloc", "run", str(path), "--out", str(out), "--quiet"],
                           preexec_fn=small_files, capture_output=True, text=True, timeout=300)
@@ -196,8 +200,7 @@ def test_a_full_disk_ends_the_run_with_the_count_of_safe_records(small_scenario,
     lines = (out / "trials.jsonl").read_bytes().split(b"\n")
     assert lines[-1] == b"" and len(lines) - 1 == safe > 0  # whole lines only
     assert main(["run", str(path), "--out", str(out), "--quiet", "--resume"]) == 0
-    assert main(["run", str(path), "--out", str(tmp_path / "reference"), "--quiet"]) == 0
-    assert _records(out) == _records(tmp_path / "reference")
+    assert _records(out) == _records(reference)
 
 
 def test_a_claim_cut_short_leaves_a_directory_that_a_new_run_takes(small_scenario, tmp_path) -> None:

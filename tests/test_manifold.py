@@ -14,7 +14,7 @@ from wbloc import Panda, load_scenario, run_trial
 from wbloc.errors import ScenarioError
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.hedac.grid import Box, Grid
-from wbloc.sensing.belief import REPLAY_EVERY, Belief, interpolated_distance, robot_distance, signed_distance
+from wbloc.sensing.belief import REDRAW_HELD, REPLAY_EVERY, Belief, interpolated_distance, robot_distance, signed_distance
 from wbloc.sensing.isolation import surface_points
 from wbloc.sensing.manifold import JITTER_M, ContactManifold, ManifoldModel
 
@@ -260,3 +260,69 @@ def test_free_space_before_the_first_touch_is_replayed_on_the_manifolds_particle
     inside, outside = closest < belief.limit - 0.003, closest > RADIUS
     assert inside.sum() > 5 and outside.sum() > 5
     assert np.all(belief._swept[inside]) and not np.any(belief._swept[outside])
+
+
+def _manifold_belief(model: Panda, q: np.ndarray, point: np.ndarray, normal: np.ndarray) -> Belief:
+    belief = Belief(model, BOX, RADIUS, GRID, builders.link_distances(model), miss_probability=0.05,
+                    point_std=MODEL.point_std, outlier=MODEL.outlier, particles=4000, rng=np.random.default_rng(0),
+                    point_dof=MODEL.point_dof, manifold=MODEL, surface=builders.panda_surface(model, 0.005))
+    belief.touch(point, normal, q)
+    return belief
+
+
+def test_free_space_lowers_a_particle_once_a_look_and_a_stale_set_is_drawn_again(model: Panda) -> None:
+    """The same pose again in one look lowers nothing more; after a new look it lowers the same particles by
+    the miss probability once more; free space that leaves the particles under REDRAW_HELD of their mass
+    draws them again (a new, normalised set)."""
+    q, _, point, normal = _touching(model, 3)
+    belief = _manifold_belief(model, q, point, normal)
+    swept = q.copy()
+    swept[5] += 0.05  # link 7 sweeps through part of the belief
+    points, before = belief.points, belief.weights.copy()
+    removed = belief.carve(swept)
+    assert 0.2 < removed < 1 - REDRAW_HELD
+    once = belief.weights.copy()
+    live = before > 0
+    lowered = live & (once < 0.5 * before)
+    assert lowered.any() and belief.carve(swept) == 0.0
+    belief.new_look()
+    again = belief.carve(swept)
+    assert belief.points is points  # (1 - removed)(1 - again) is still above REDRAW_HELD
+    ratio = belief.weights[live] / once[live]
+    np.testing.assert_allclose(ratio[lowered[live]] / ratio[~lowered[live]].max(), 0.05, rtol=1e-9)
+    swept[5] += 0.05
+    held = (1 - removed) * (1 - again)
+    for _ in range(50):  # sweep on until the set is stale
+        swept[4] += 0.02
+        held *= 1 - belief.carve(swept)
+        if belief.points is not points:
+            break
+    assert belief.points is not points and held < REDRAW_HELD
+    assert belief.effective_samples > 0 and np.isclose(belief.weights.sum(), 1.0)
+
+
+def test_the_information_rule_does_not_plan_a_probe_given_up_again_until_the_next_touch(model: Panda) -> None:
+    """A probe given up (its way met the floor) is replanned more than 30 degrees from its direction, each
+    time; a touch lets every direction be planned again."""
+    from wbloc.experiments.localization import BLOCKED_COS, BeliefTracker
+    from wbloc.experiments.scenario import BeliefConfig
+    from wbloc.sim.detectors import Touch
+
+    q, _, point, normal = _touching(model, 3)
+    belief = _manifold_belief(model, q, point, normal)
+    tracker = BeliefTracker(belief, BeliefConfig(probe_rule="information", touch_model="manifold", point_dof=1.05),
+                            model, 0.02, localize=True, workspace=GRID.box)
+    touch = Touch(1.0, "panda_link7", 7, point, normal, True)
+    tracker.on_touch(touch, q)
+    first = tracker.probe.waypoints[-1] - belief.mean
+    headings = [first / np.linalg.norm(first)]
+    for _ in range(3):
+        tracker.on_other()
+        tracker.after_tick(q, 1.0, in_contact=True)
+        heading = tracker.probe.waypoints[-1] - belief.mean
+        heading /= np.linalg.norm(heading)
+        assert all(heading @ h <= BLOCKED_COS + 1e-9 for h in headings)
+        headings.append(heading)
+    tracker.on_touch(touch, q)
+    again = tracker.probe.waypoints[-1] - belief.mean
+    assert again @ headings[0] / np.linalg.norm(again) > BLOCKED_COS

@@ -491,8 +491,10 @@ def bench_table(results: Path) -> str:
             f"| {one_r['floor_realtime_factor']:.0f}x, {one_r['floor_us_per_tick']:.0f} "
             f"| {r['floor_realtime_factor']:.0f}x, {r['floor_us_per_tick']:.0f} |",
             f"| the trial's time over the floor's | {one_r['ratio_to_floor']:.2f}x | {r['ratio_to_floor']:.2f}x |",
-            f"| {r['belief_single_thread'].get('variant', 'links5-7-belief')}, real-time factor "
-            f"| {r['belief_single_thread']['realtime_factor']:.1f}x | |"]
+            f"| {r['belief_single_thread'].get('variant', 'links5-7-belief')}, real-time factor (of links5-7's; "
+            f"the belief's us per tick) | {r['belief_single_thread']['realtime_factor']:.1f}x "
+            f"({r['belief_single_thread']['realtime_factor'] / one_r['realtime_factor']:.2f}; "
+            f"{r['belief_single_thread']['belief_us_per_tick']:.0f} us) | |"]
     return "\n".join(rows) + "\n\n" + _source(results, "bench", "bench-realtime")
 
 
