@@ -196,7 +196,7 @@ def test_the_isolation_belief_reproduces_its_records() -> None:
         assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored
 
 
-def test_the_information_rule_measures_along_the_widest_axis_and_breaks_ties_toward_the_last_touch() -> None:
+def test_the_information_rule_measures_along_the_widest_axis() -> None:
     """variance_reduction is the linear-Gaussian fall of the covariance's trace: largest along the principal
     axis, equal for a direction and its opposite, and (exactly) |C u|^2 / (u^T C u + sigma^2)."""
     from wbloc.experiments.localization import variance_reduction
@@ -301,9 +301,36 @@ def test_free_space_lowers_a_particle_once_a_look_and_a_stale_set_is_drawn_again
     assert belief.effective_samples > 0 and np.isclose(belief.weights.sum(), 1.0)
 
 
+def test_each_look_is_replayed_on_a_new_set(model: Panda) -> None:
+    """A kept pose swept in two looks lowers the particles a redraw puts in its way by the miss probability
+    squared; in one look, once: drawn alike (from the cells), the two sets' weights differ by the miss
+    probability exactly where the pose sweeps."""
+    q, _, point, normal = _touching(model, 3)
+    swept = q.copy()
+    swept[5] += 0.05
+    beliefs = []
+    for looks in (1, 2):
+        belief = _manifold_belief(model, q, point, normal)
+        for k in range(looks):
+            if k:
+                belief.new_look()
+            for _ in range(REPLAY_EVERY):  # the last of these is kept
+                belief.carve(swept)
+        belief._redraw((1.0, 0.0, 0.0))  # from the cells alone: the same draws in both
+        beliefs.append(belief)
+    one, two = beliefs
+    np.testing.assert_array_equal(one.points, two.points)
+    live = one.weights > 0
+    ratio = two.weights[live] / one.weights[live]
+    lowered = ratio < 0.5 * ratio.max()
+    assert lowered.sum() > 5 and (~lowered).sum() > 5
+    np.testing.assert_allclose(ratio[lowered] / ratio[~lowered].max(), 0.05, rtol=1e-9)
+    np.testing.assert_array_equal(one._swept[live], lowered)
+
+
 def test_the_information_rule_does_not_plan_a_probe_given_up_again_until_the_next_touch(model: Panda) -> None:
     """A probe given up (its way met the floor) is replanned more than 30 degrees from its direction, each
-    time; a touch lets every direction be planned again."""
+    time; a repeat of the touch changes nothing, a new touch lets every direction be planned again."""
     from wbloc.experiments.localization import BLOCKED_COS, BeliefTracker
     from wbloc.experiments.scenario import BeliefConfig
     from wbloc.sim.detectors import Touch
@@ -323,6 +350,11 @@ def test_the_information_rule_does_not_plan_a_probe_given_up_again_until_the_nex
         heading /= np.linalg.norm(heading)
         assert all(heading @ h <= BLOCKED_COS + 1e-9 for h in headings)
         headings.append(heading)
-    tracker.on_touch(touch, q)
+    tracker.on_touch(touch, q)  # a repeat: the directions given up stay so
     again = tracker.probe.waypoints[-1] - belief.mean
-    assert again @ headings[0] / np.linalg.norm(again) > BLOCKED_COS
+    assert all(again @ h / np.linalg.norm(again) <= BLOCKED_COS + 1e-9 for h in headings[:-1])
+    assert len(tracker._blocked) == 3
+    tangent = np.cross(normal, [0.0, 0.0, 1.0])
+    moved = point + 0.02 * tangent / np.linalg.norm(tangent)
+    tracker.on_touch(Touch(2.0, "panda_link7", 7, moved, normal, True), q)  # new evidence
+    assert tracker._blocked == []

@@ -223,6 +223,7 @@ class BeliefTracker:
         self._tried: list[np.ndarray] = []  # surface directions (from the believed centre) probed or touched
         self._blocked: list[np.ndarray] = []  # unit directions of probes given up since the last touch
         self._heading = np.zeros(3)  # the unit direction the probe under way comes in from
+        self._ended = False  # the probe under way has reached its way's end (seen one tick)
         self._ticks = 0
         self._spread = False  # the belief is too spread to probe around its mean
         self._rejuvenations = 0  # draws about the belief since the last touch
@@ -260,7 +261,10 @@ class BeliefTracker:
             if update and self._gauge():
                 self.localized_s = time_s  # free space alone narrowed it down
             elif not self.exploring and (self._probe is None or self._probe.done):
-                if self._probe is not None:  # through the believed ball and nothing met: a new look
+                if self._probe is not None and self.belief.manifold is not None:  # its way's end, nothing met:
+                    if not self._ended:  # a new look, a tick later (this tick's detection, if any, comes first)
+                        self._ended = True
+                        return
                     self.belief.new_look()
                 self._plan(q)
 
@@ -269,8 +273,9 @@ class BeliefTracker:
         if not self.belief.particles:
             self.snapshots.append((touch.time_s, self.belief.weights.copy()))
         new = self.belief.touch(touch.point, touch.normal, q)
-        self._rejuvenations = 0
-        self._blocked.clear()
+        if new:  # a repeat changes nothing: the same draws, the same directions given up
+            self._rejuvenations = 0
+            self._blocked.clear()
         self.touches.append((touch.time_s, touch.point.copy(), touch.normal.copy()))
         towards = touch.point - self.belief.mean
         self.history.append((touch.time_s, self.belief.credible_radius(), float(new),
@@ -370,7 +375,7 @@ class BeliefTracker:
         if best is None:
             best = u0
         self._tried.append(best * radius)
-        self._heading = best
+        self._heading, self._ended = best, False
         middle = u0 + best
         middle = middle / norm(middle) if norm(middle) > 1e-6 else best
         waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * middle, centre + stand * best,

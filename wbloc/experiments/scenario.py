@@ -359,11 +359,11 @@ class BeliefConfig(Config):
     distance off it Student-t of ``surface_offset_m``, ``surface_std_m`` and
     ``surface_dof``; where on it, a bivariate t of scale ``point_std_m`` and
     ``point_dof`` degrees of freedom about the centre the isolation implies,
-    anywhere within 20 cm with the chance ``outlier``; ``spurious``: the chance
+    anywhere within 40 cm with the chance ``outlier``; ``spurious``: the chance
     the touch was not the ball; free space from t = 0 on the particles).
     probe_rule: the next probe's direction: ``spread`` (90 degrees from the last
-    touch, the farthest from those tried) or ``information`` (among 24
-    directions 45, 90 and 135 degrees from it, the largest expected fall of the
+    touch, the farthest from those tried) or ``information`` (among 16
+    directions 45 and 90 degrees from it, the largest expected fall of the
     belief's variance from a touch that measures the centre along it).
     """
 

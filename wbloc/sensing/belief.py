@@ -6,7 +6,8 @@ uses only the robot's model and its own detections:
 - **free space**: a centre that would have put the ball into a link (within the ball's radius of
   the link's collision surface, less the penetration a touch needs to be noticed) at the current
   configuration has its weight multiplied by ``miss_probability`` the first time the robot sweeps it
-  (a missed touch stays possible; looking again adds nothing a systematic miss would not repeat);
+  (a missed touch stays possible; looking again adds nothing a systematic miss would not repeat), on the
+  contact manifold once a look (:meth:`Belief.new_look`: a probe that met nothing looks anew);
 - **touch**: a contact isolated at point p with outward normal n gives the likelihood
   (1 - eps) f(|c - p| - radius - offset) vMF((c - p) / |c - p|; n, kappa) / |c - p|^2 + eps / V:
   centres about a radius out from the point, in directions about the normal, or, with an outlier's
@@ -19,7 +20,8 @@ uses only the robot's model and its own detections:
 
 The cells of the HEDAC field's grid that lie in the prior box carry the belief until the first touch
 and are carved throughout (a cell is lowered only when all of it is inside the swept region). From
-the first touch on the belief is a set of weighted particles, redrawn at every new touch from the
+the first touch on the belief is a set of weighted particles, redrawn at every new touch (on the
+contact manifold also when free space has left them under REDRAW_HELD of their mass) from the
 cells, the touches' shells and a Gaussian about the belief so far, and weighted by the posterior over
 that proposal (importance sampling), so that an early outlier never traps the particles; between
 touches free space lowers the particles at their own positions, and the links' poses since the
@@ -54,7 +56,7 @@ SHELLS = 16
 #: The links' distance grids: spacing and reach [m]; the penetration a touch needs to be noticed [m].
 SPACING_M, REACH_M, NOTICED_M = 0.005, 0.04, 0.003
 #: The particles' proposal at a new touch: shares of the cells, of the touches' shells and of a Gaussian
-#: about the belief so far (its covariance inflated by GAUSS_INFLATE, plus point_std^2).
+#: about the belief so far (its covariance inflated by GAUSS_INFLATE, plus the touch's scale squared).
 SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS = 0.15, 0.45, 0.4
 GAUSS_INFLATE = 4.0
 #: A rejuvenation's shares (cells, shells, Gaussian), the Gaussian's inflation and its least std [m] (not a
@@ -63,7 +65,10 @@ REJUVENATE_SHARES, REJUVENATE_INFLATE, REJUVENATE_FLOOR_M = (0.05, 0.15, 0.8), 2
 #: On the contact manifold, particles whose mass free space has lowered below this share of what they held
 #: when drawn are drawn again (the set no longer holds the posterior: probes met nothing where it was).
 REDRAW_HELD = 0.1
-#: Every this many ticks after the first touch the links' poses are kept, and replayed on redrawn particles.
+#: ... at most once in this many carves (ticks: each redraw replays every pose kept).
+REDRAW_GAP = 50
+#: Every this many ticks the links' poses are kept (after the first touch; on the contact manifold from t = 0),
+#: and replayed on redrawn particles.
 REPLAY_EVERY = 5
 
 
@@ -417,6 +422,7 @@ class Belief:
         self.evidence: list[tuple[np.ndarray, np.ndarray]] = []
         self.mass_swept = 0.0  # prior mass taken by free space (before the first touch)
         self._held = 1.0  # the particles' mass free space has left them since they were drawn
+        self._drawn_at = 0  # the carve count at the last draw
         self._carves = 0
         #: Link poses replayed on new particles, every few, per look: free space lowers a particle once a look.
         self._looks: list[list[tuple[np.ndarray, np.ndarray]]] = [[]]
@@ -450,7 +456,8 @@ class Belief:
         self._normalise(self.weights)
         self._carves += 1
         self._held *= 1.0 - removed
-        stale = self.manifold is not None and self._held < REDRAW_HELD
+        stale = self.manifold is not None and self._held < REDRAW_HELD and \
+            self._carves - self._drawn_at >= REDRAW_GAP
         if self._carves % REPLAY_EVERY == 0 or stale:  # a redraw replays this pose too
             self._looks[-1].append((states.rotation.copy(), states.origin.copy()))
         if stale:
@@ -548,7 +555,8 @@ class Belief:
 
     def new_look(self) -> None:
         """On the contact manifold, with particles: free space from now on is a new look (a probe that went
-        through the believed ball and met nothing), lowering each particle once more by the miss
+        to its way's end, in the believed ball or the centre a touch implies, and met nothing), lowering each
+        particle once more by the miss
         probability; passing sweeps of one look are not independent, deliberate looks are."""
         if self.manifold is not None and self.particles:
             self._looks.append([])
@@ -559,7 +567,7 @@ class Belief:
         inflated by REJUVENATE_INFLATE): importance sampling again from a proposal nearer the posterior,
         for more effective samples where the belief concentrates."""
         if self.particles:
-            self._redraw(REJUVENATE_SHARES, REJUVENATE_INFLATE, REJUVENATE_FLOOR_M)
+            self._redraw(REJUVENATE_SHARES, REJUVENATE_INFLATE, None if self.manifold is None else REJUVENATE_FLOOR_M)
 
     def _redraw(self, shares: tuple[float, float, float] = (SHARE_CELLS, SHARE_SHELLS, SHARE_GAUSS),
                 inflate: float = GAUSS_INFLATE, floor: float | None = None) -> None:
@@ -623,7 +631,7 @@ class Belief:
                              d.lower, d.spacing, d.reach, self.limit, self.miss_probability)
         self.weights = self.weights / self.weights.sum()
         self.particles = True
-        self._held = 1.0
+        self._held, self._drawn_at = 1.0, self._carves
 
     @staticmethod
     def _normalise(weights: np.ndarray) -> None:

@@ -36,6 +36,8 @@ from wbloc.sensing.isolation import SurfacePoints
 
 #: How far the manifold's centres are drawn from the centre the isolation implies [m] (its outlier's R).
 MANIFOLD_REACH_M = 0.4
+#: A distance within this of the distance grids' reach is at it (interpolation between capped nodes) [m].
+REACH_TOLERANCE_M = 1e-6
 #: Each manifold draw: a surface sample's centre jittered uniformly within this radius [m].
 JITTER_M = 0.008
 #: The share of the draws from the manifold's centres within NEAR_M of the implied centre (the rest: all).
@@ -113,7 +115,7 @@ class ContactManifold:
         m = self.model
         off = self.off_manifold(centres) if off is None else off
         g = student_t((off - m.surface_offset) / m.surface_std, m.surface_dof) / m.surface_std
-        g = np.where(off + self.radius < self.reach, g, 0.0)  # beyond the grids' reach: no link near
+        g = np.where(off + self.radius < self.reach - REACH_TOLERANCE_M, g, 0.0)  # at the grids' reach: no link near
         along = np.sqrt(squared_length(centres - self.implied))
         h = (1.0 - m.outlier) * bivariate_t(along, m.point_std, m.point_dof) + \
             np.where(along <= MANIFOLD_REACH_M, m.outlier / (math.pi * MANIFOLD_REACH_M**2), 0.0)
