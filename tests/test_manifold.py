@@ -358,3 +358,29 @@ def test_the_information_rule_does_not_plan_a_probe_given_up_again_until_the_nex
     moved = point + 0.02 * tangent / np.linalg.norm(tangent)
     tracker.on_touch(Touch(2.0, "panda_link7", 7, moved, normal, True), q)  # new evidence
     assert tracker._blocked == []
+
+
+def test_a_touch_isolated_far_from_the_belief_is_probed_with_the_links_point_nearest_it(model: Panda) -> None:
+    """The probes move the isolated point when it lies near the believed ball, else the touched link's
+    surface sample nearest the belief's mean (a mis-isolated point may be one the arm cannot bring there)."""
+    from wbloc.experiments.localization import BeliefTracker
+    from wbloc.experiments.scenario import BeliefConfig
+    from wbloc.sim.detectors import Touch
+
+    q, _, point, normal = _touching(model, 3)
+    belief = _manifold_belief(model, q, point, normal)
+    tracker = BeliefTracker(belief, BeliefConfig(probe_rule="information", touch_model="manifold", point_dof=1.05),
+                            model, 0.02, localize=True, workspace=GRID.box)
+    surface = builders.panda_surface(model, 0.005)
+    on7 = surface.link == 7
+    rot, origin = _poses(model, q)
+    world = surface.local[on7] @ rot[6].T + origin[6]
+    for shift, far in ((0.0, False), (0.12, True)):
+        tangent = np.cross(normal, [0.0, 0.0, 1.0])
+        isolated = point + shift * tangent / np.linalg.norm(tangent)
+        tracker.on_touch(Touch(1.0 + shift, "panda_link7", 7, isolated, normal, True), q)
+        link, local = tracker._last
+        probed = rot[6] @ local + origin[6]
+        nearest = world[np.argmin(np.linalg.norm(world - belief.mean, axis=1))]
+        assert link == 7
+        np.testing.assert_allclose(probed, nearest if far else isolated, atol=1e-9)

@@ -67,6 +67,9 @@ INFORMATION_TIE, INFORMATION_FLOOR_M2 = 1e-6, 1e-12
 PROBE_PAST_M = 0.015
 #: The share of the belief that must lie within ``probe_radius_m`` of its mean for it to be probed around.
 PROBE_LEVEL = 0.5
+#: The probes move the touched link's point nearest the believed ball when the isolated point lies farther
+#: than the radius and this from the belief's mean [m] (on the contact manifold).
+REANCHOR_M = 0.01
 #: Information rule: a probe given up is not planned again within this angle of its direction until the next
 #: touch (cosine).
 BLOCKED_COS = math.cos(math.radians(30.0))
@@ -144,6 +147,8 @@ class Probe:
         self.link, self.local, self.waypoints, self.dt = link, local, waypoints, dt
         self._ticks = 0
         self._v = np.zeros(3)  # the point's commanded velocity at the last tick [m/s]
+        #: Whether the point reached the last waypoint (not only its leg's time ran out).
+        self.reached = False
 
     @property
     def done(self) -> bool:
@@ -155,6 +160,7 @@ class Probe:
         offset = self.waypoints[0] - point
         self._ticks += 1
         if norm(offset) < PROBE_REACHED_M or self._ticks * self.dt > PROBE_LEG_S:
+            self.reached = norm(offset) < PROBE_REACHED_M
             self.waypoints.pop(0)
             self._ticks = 0
             if self.done:
@@ -265,7 +271,10 @@ class BeliefTracker:
                     if not self._ended:  # a new look, a tick later (this tick's detection, if any, comes first)
                         self._ended = True
                         return
-                    self.belief.new_look()
+                    if self._probe.reached:
+                        self.belief.new_look()
+                    else:  # the point could not get there: as a probe given up
+                        self._blocked.append(self._heading)
                 self._plan(q)
 
     def on_touch(self, touch: Touch, q: np.ndarray) -> bool:
@@ -286,7 +295,11 @@ class BeliefTracker:
             self.localized_s = touch.time_s
             return True
         states = self.model.link_states(q, [touch.body], np.zeros((1, 3)))
-        self._last = (touch.body, matmul(states.rotation[0].T, touch.point - states.origin[0]))
+        local = matmul(states.rotation[0].T, touch.point - states.origin[0])
+        if norm(touch.point - self.belief.mean) > self.belief.radius + REANCHOR_M:  # the isolation is off
+            nearest = self.belief.nearest_surface(q, touch.body)
+            local = local if nearest is None else nearest
+        self._last = (touch.body, local)
         if new:  # a repeat of earlier evidence goes on with the probes under way
             box = self.belief.prior_box
             self._implied = np.clip(touch.point + self.belief.radius * touch.normal, box.lower, box.upper)
@@ -355,18 +368,22 @@ class BeliefTracker:
             cov, noise = self.belief.covariance, self.belief.touch_scale
             informed = cov[0, 0] + cov[1, 1] + cov[2, 2] >= INFORMATION_FLOOR_M2
         angles = INFORMATION_ANGLES_DEG if informed else (PROBE_ANGLE_DEG,)
-        reachable, scores = [], []
+        reachable, scores, open_ = [], [], []
         for u1 in np.concatenate([probe_directions(u0, np.radians(a)) for a in angles]):
             start = centre + stand * u1
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
-            if informed and any(float(u1 @ b) > BLOCKED_COS for b in self._blocked):  # its way met something
-                continue  # (the spread rule moves on by itself: a probe given up counts as tried)
             reachable.append(u1)
             # the expected fall of the belief's variance from a touch that measures u1 . c; or the farthest
             # (in angle) from every direction tried
             scores.append(variance_reduction(cov, u1, noise) if informed else -np.max(matmul(tried, u1)))
+            # information rule: not near a probe given up (the spread rule moves on by itself: it was tried)
+            open_.append(not informed or all(float(u1 @ b) <= BLOCKED_COS for b in self._blocked))
+        if any(open_):
+            reachable, scores = [u for u, o in zip(reachable, open_) if o], [v for v, o in zip(scores, open_) if o]
+        else:  # every direction given up: all of them again
+            self._blocked.clear()
         best = None
         if reachable:
             top = max(scores)

@@ -553,6 +553,16 @@ class Belief:
                 out += log(touch.likelihood(centres))
         return out
 
+    def nearest_surface(self, q: np.ndarray, link: int) -> np.ndarray | None:
+        """On the contact manifold: the surface sample of ``link`` (its frame) nearest the belief's mean at
+        configuration ``q``, where the ball is believed to touch it; None without surface samples."""
+        if self._surface is None:
+            return None
+        on = np.flatnonzero(self._surface.link == link)
+        states = self.model.link_states(q, [link], np.zeros((1, 3)))
+        world = matmul(self._surface.local[on], states.rotation[0].T) + states.origin[0]
+        return self._surface.local[on[int(np.argmin(np.sum((world - self.mean) ** 2, axis=1)))]].copy()
+
     def new_look(self) -> None:
         """On the contact manifold, with particles: free space from now on is a new look (a probe that went
         to its way's end, in the believed ball or the centre a touch implies, and met nothing), lowering each
