@@ -45,12 +45,14 @@ def _wait(condition, timeout: float = 300) -> None:  # noqa: ANN001 - a callable
     assert condition()
 
 
-def _wait_for_holder(parent: int, folder: Path, exclude: int, timeout: float = 300) -> psutil.Process:
-    """A live pool worker of ``parent`` (not ``exclude``) that holds a trial (its ``holding-<pid>`` file in
+def _wait_for_holder(batch: subprocess.Popen, folder: Path, exclude: int, timeout: float = 300) -> psutil.Process:
+    """A live pool worker of ``batch`` (not ``exclude``) that holds a trial (its ``holding-<pid>`` file in
     ``folder``, which the policy writes)."""
     deadline = time.time() + timeout
     while time.time() < deadline:
-        for worker in _children(parent, "spawn_main"):
+        if batch.poll() is not None:
+            raise AssertionError(f"the batch ended ({batch.returncode}): {batch.stderr.read()}")
+        for worker in _children(batch.pid, "spawn_main"):
             if worker.pid != exclude and (folder / f"holding-{worker.pid}").exists():
                 return worker
         time.sleep(0.05)
@@ -133,7 +135,7 @@ def test_killing_the_resource_tracker_then_one_worker_then_the_other_loses_nothi
     assert len(_jobs(out)) + MIN_AHEAD + 2 < free
     # then a worker of the batch other than the killed one holds a trial (held trials come last, so every free
     # trial has been handed out): kill it while it holds
-    holding = _wait_for_holder(batch.pid, tmp_path, exclude=first.pid)
+    holding = _wait_for_holder(batch, tmp_path, exclude=first.pid)
     holding.kill()
     (tmp_path / "hold").unlink()
     _, err = batch.communicate(timeout=300)

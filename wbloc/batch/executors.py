@@ -40,6 +40,8 @@ STOP_TIMEOUT_S = 10.0
 #: A pool worker whose peak memory has grown by this much since its first job is replaced [MiB]
 #: (localization trials leave memory behind in their process).
 RETIRE_GROWTH_MIB = 64
+#: Starts of a worker that is killed while it starts, at most, before the pool gives up.
+START_ATTEMPTS = 3
 #: How long to wait for a Dask scheduler to answer [s] (``wbloc run --scheduler-timeout``).
 SCHEDULER_TIMEOUT_S = 10.0
 
@@ -204,26 +206,32 @@ class WorkerPool(Executor):
 
     def _start(self) -> _Worker | None:
         """A new worker process, once it is ready (None once the pool is shut down); RuntimeError if it
-        dies first (a script that starts a batch without ``if __name__ == "__main__":`` runs again in it)."""
-        with self._lock:
-            if self._closed:
-                return None
-            mine, theirs = self._context.Pipe()
-            process = self._context.Process(target=_work, args=(theirs, os.getpid()), name="wbloc-worker",
-                                            daemon=True)
-            with warnings.catch_warnings():  # a tracker that was killed is relaunched with a warning: nothing leaks
-                warnings.filterwarnings("ignore", "resource_tracker: process died", UserWarning)
-                resource_tracker.ensure_running()
-            process.start()
-            theirs.close()
-            self._processes.add(process)
-        worker = _Worker(process, mine)
-        try:
-            mine.recv_bytes()
-        except (EOFError, OSError):
-            self._stop(worker)
-            raise RuntimeError(f"a pool worker could not start: it {_death(process)}") from None
-        return worker
+        exits first (a script that starts a batch without ``if __name__ == "__main__":`` runs again in it),
+        or is killed START_ATTEMPTS times running (a worker killed while it starts, as by the OOM killer or a
+        user's ``kill -9``, is started again)."""
+        for attempt in range(1, START_ATTEMPTS + 1):
+            with self._lock:
+                if self._closed:
+                    return None
+                mine, theirs = self._context.Pipe()
+                process = self._context.Process(target=_work, args=(theirs, os.getpid()), name="wbloc-worker",
+                                                daemon=True)
+                with warnings.catch_warnings():  # a tracker that was killed is relaunched with a warning
+                    warnings.filterwarnings("ignore", "resource_tracker: process died", UserWarning)
+                    resource_tracker.ensure_running()
+                process.start()
+                theirs.close()
+                self._processes.add(process)
+            worker = _Worker(process, mine)
+            try:
+                mine.recv_bytes()
+                return worker
+            except (EOFError, OSError):
+                self._stop(worker)
+                killed = process.exitcode is not None and process.exitcode < 0
+                if not killed or attempt == START_ATTEMPTS:
+                    raise RuntimeError(f"a pool worker could not start: it {_death(process)}") from None
+        return None
 
     def _stop(self, worker: _Worker) -> None:
         worker.conn.close()  # the worker's recv ends: it exits
