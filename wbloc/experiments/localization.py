@@ -266,16 +266,23 @@ class BeliefTracker:
         if self.localize and self.touches and not self.localized:
             if update and self._gauge():
                 self.localized_s = time_s  # free space alone narrowed it down
-            elif not self.exploring and (self._probe is None or self._probe.done):
-                if self._probe is not None and self.belief.manifold is not None:  # its way's end, nothing met:
-                    if not self._ended:  # a new look, a tick later (this tick's detection, if any, comes first)
-                        self._ended = True
-                        return
-                    if self._probe.reached:
-                        self.belief.new_look()
-                    else:  # the point could not get there: as a probe given up
-                        self._blocked.append(self._heading)
+            elif not self.exploring and (self._probe is None or self._probe.done) and self._close_probe():
                 self._plan(q)
+
+    def _close_probe(self) -> bool:
+        """Whether the next probe is planned now: none is under way, or the one under way ended at its way's
+        end and met nothing. On the contact manifold that counts a tick later (this tick's detection, if any,
+        comes first): a new look if its point got there, else as a probe given up."""
+        if self._probe is None or self.belief.manifold is None:
+            return True
+        if not self._ended:
+            self._ended = True
+            return False
+        if self._probe.reached:
+            self.belief.new_look()
+        else:  # the point could not get there
+            self._blocked.append(self._heading)
+        return True
 
     def on_touch(self, touch: Touch, q: np.ndarray) -> bool:
         """A touch on the ball; whether the search ends here."""

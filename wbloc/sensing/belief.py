@@ -47,7 +47,7 @@ from wbloc.portable import (cholesky3, cos, distance, exp, log, matmul, norm, si
                             weighted_sum)
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.isolation import SurfacePoints, surface_points
-from wbloc.sensing.manifold import ContactManifold, ManifoldModel
+from wbloc.sensing.manifold import ContactManifold, ManifoldModel, squared_length
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -492,11 +492,8 @@ class Belief:
             return robot_distance(np.ascontiguousarray(centres), rot, origin, d.values, d.offset, d.shape, d.lower,
                                   d.spacing, d.reach)
 
-        def inside(centres: np.ndarray) -> np.ndarray:
-            return np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
-
         return ContactManifold(rot, origin, point, normal, self.radius, self.manifold, distance_to_robot,
-                               self._surface, inside, self._volume, d.reach)
+                               self._surface, self.in_prior, self._volume, d.reach)
 
     def touch_density(self, centres: np.ndarray, point: np.ndarray, normal: np.ndarray,
                       folded: bool = False) -> np.ndarray:
@@ -526,9 +523,13 @@ class Belief:
         touch that says nothing (uniform over the prior box)."""
         return (1.0 - self.outlier) * self.touch_density(centres, point, normal) + self.outlier / self._volume
 
+    def in_prior(self, centres: np.ndarray) -> np.ndarray:
+        """(M,) whether centres (M, 3) lie in the prior box."""
+        return np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
+
     def _cell_of(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each centre's cell index and whether it lies in the prior box."""
-        inside = np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
+        inside = self.in_prior(centres)
         index = np.rint((centres - self._first) / self.grid.cell).astype(np.int64)
         index = np.clip(index, 0, self._dims - 1)
         return np.ravel_multi_index(index.T, self._dims), inside
@@ -548,7 +549,7 @@ class Belief:
                 for point, normal in self.evidence:
                     out += log(self.likelihood(centres, point, normal))
                 return out
-            out = log(np.where(self._cell_of(centres)[1], 1.0 / self._volume, 0.0))
+            out = log(np.where(self.in_prior(centres), 1.0 / self._volume, 0.0))
             for touch in self._manifolds:
                 out += log(touch.likelihood(centres))
         return out
@@ -561,7 +562,7 @@ class Belief:
         on = np.flatnonzero(self._surface.link == link)
         states = self.model.link_states(q, [link], np.zeros((1, 3)))
         world = matmul(self._surface.local[on], states.rotation[0].T) + states.origin[0]
-        return self._surface.local[on[int(np.argmin(np.sum((world - self.mean) ** 2, axis=1)))]].copy()
+        return self._surface.local[on[int(np.argmin(squared_length(world - self.mean)))]].copy()
 
     def new_look(self) -> None:
         """On the contact manifold, with particles: free space from now on is a new look (a probe that went
@@ -590,9 +591,8 @@ class Belief:
         gauss = None
         if self.particles:
             mean = self.mean
-            offset = self.points - mean
             floor = self.touch_scale if floor is None else floor
-            cov = inflate * weighted_sum(self.weights, offset[:, :, None] * offset[:, None, :]) + floor**2 * np.eye(3)
+            cov = inflate * self._second_moment(self.weights, mean) + floor**2 * np.eye(3)
             gauss = (mean, cholesky3(cov))
         shares = list(shares) if gauss is not None else [shares[0], 1 - shares[0], 0.0]
         counts = self.rng.multinomial(n, [shares[0]] + [shares[1] / len(shells)] * len(shells) + [shares[2]])
@@ -657,8 +657,12 @@ class Belief:
     @property
     def covariance(self) -> np.ndarray:
         """(3, 3) the belief's covariance [m^2]."""
-        offset = self.points - self.mean
-        return weighted_sum(self.weights / self.weights.sum(), offset[:, :, None] * offset[:, None, :])
+        return self._second_moment(self.weights / self.weights.sum(), self.mean)
+
+    def _second_moment(self, weights: np.ndarray, about: np.ndarray) -> np.ndarray:
+        """(3, 3) the ``weights``-weighted sum of the points' outer products about ``about``."""
+        offset = self.points - about
+        return weighted_sum(weights, offset[:, :, None] * offset[:, None, :])
 
     @property
     def touch_scale(self) -> float:
