@@ -21,7 +21,8 @@ from typing import Callable
 
 import numpy as np
 
-from wbloc.experiments.builders import collision_checker, initial_configuration, make_policy, make_robot
+from wbloc.experiments.builders import (collision_checker, initial_configuration, make_policy, make_robot,
+                                       obstacle_clearance)
 from wbloc.experiments.scenario import SCENARIO_DIR, Scenario, load_scenario
 from wbloc.experiments.seeds import start_rng, trial_seed
 from wbloc.hedac import Explorer, Grid, set_threads
@@ -37,7 +38,7 @@ def _rate(scenario: Scenario, variant: str, steps: int, repeats: int) -> tuple[f
     """Median steps/s of ``steps`` ticks from trial 0's start, and the q_dot of each tick of one repeat."""
     robot = make_robot(scenario.robot)
     with collision_checker(robot) as body:
-        q0 = initial_configuration(robot, scenario.target_box(), start_rng(trial_seed(0, 0)), body)
+        q0 = initial_configuration(robot, scenario.start_box(), start_rng(trial_seed(0, 0)), body)
     explorer = make_policy(scenario, robot, variant)
     explorer.tick(q0)  # compile and warm caches
     rates, q_dots = [], []
@@ -138,6 +139,31 @@ def kernel_floors(scenario: Scenario, variants: tuple[str, ...]) -> dict[str, di
     return out
 
 
+def obstacle_cost(steps: int, repeats: int) -> dict:
+    """The whole-body explorer among known obstacles (table.toml: insulated walls, no target inside them) against
+    the same scenario without them, interleaved, one thread; and the robot's margin from them (the obstacle
+    damper) per tick along the same ticks."""
+    table = _with_backend(load_scenario(SCENARIO_DIR / "table.toml"), "numba")
+    bare = replace(table, obstacles=())
+    walled, bare_rates = [], []
+    for _ in range(repeats):
+        rate, q_dots = _rate(table, "links5-7", steps, 1)
+        walled.append(rate)
+        bare_rates.append(_rate(bare, "links5-7", steps, 1)[0])
+    robot = make_robot(table.robot)
+    guard = obstacle_clearance(robot, table.obstacle_shapes())
+    with collision_checker(robot) as body:
+        q = initial_configuration(robot, table.start_box(), start_rng(trial_seed(0, 0)), body)
+    start = time.perf_counter()
+    for q_dot in q_dots:  # the explorer's ticks from trial 0's start, as _rate took them
+        guard.guard(q, q_dot)
+        q = q + q_dot * table.run.dt
+    w, b = statistics.median(walled), statistics.median(bare_rates)
+    return {"walled_steps_per_s": round(w, 1), "bare_steps_per_s": round(b, 1), "cost_ratio": round(b / w, 2),
+            "obstacles": len(table.obstacle_shapes()),
+            "guard_us_per_tick": round((time.perf_counter() - start) / len(q_dots) * 1e6, 1)}
+
+
 def measure(steps: int, repeats: int, threads: int) -> dict:
     """Fast-path rates with 1 and with ``threads`` numba threads, and the reference, in one run."""
     cube = load_scenario(SCENARIO_DIR / "cube_kinematic.toml")
@@ -153,6 +179,7 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
                     "smc_wholebody": _rate(fast, "smc-links5-7", steps, repeats)[0],
                     "smc_ee": _rate(fast, "smc-ee", steps, repeats)[0]}
     set_threads(1)
+    obstacles = obstacle_cost(steps, repeats)
     floors = kernel_floors(fast, ("links5-7", "ee"))
     ref_steps = min(steps, max(10, steps // 10))
     ref, ref_qd = _rate(_with_backend(cube, "numpy"), "links5-7", ref_steps, max(1, repeats // 2))
@@ -188,6 +215,7 @@ def measure(steps: int, repeats: int, threads: int) -> dict:
             "max_abs_q_dot_difference": float(np.abs(rates[1]["wholebody"][1][:ind_steps]
                                                      - independent["wholebody"][1]).max())},
         "max_abs_q_dot_difference": diff,
+        "obstacles": obstacles,
         "agents": cube.variant("links5-7").agents,
         "grid": list(cube.grid.shape),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -410,6 +438,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {label + ' field floor':<26}{f['floor_steps_per_s']:>12.1f}{'':>12}  steps/s  "
               f"({f['bytes_per_step'] / 1e6:.2f} MB a step at {f['bandwidth_gb_s']} GB/s; the step runs at "
               f"1/{f['ratio']:.1f} of it, 1 thread)")
+    o = r["obstacles"]
+    print(f"  {'whole body among clutter':<26}{o['walled_steps_per_s']:>12.1f}{'':>12}  steps/s  (table.toml, "
+          f"{o['obstacles']} known solids: {o['cost_ratio']:.2f}x the cost per tick without them, "
+          f"{o['bare_steps_per_s']:.1f} steps/s; the margin from them {o['guard_us_per_tick']:.0f} us per tick)")
     verdict = "agree" if agree else f"DISAGREE (more than {AGREEMENT:g})"
     print(f"fast and reference q_dot {verdict}: largest difference {r['max_abs_q_dot_difference']:.2e} rad/s; "
           f"peak RSS {r['peak_rss_mb']} MB")

@@ -13,7 +13,7 @@ from __future__ import annotations
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from functools import partial
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -33,8 +33,9 @@ from wbloc.sensing import ContactIsolator, SceneKnowledge, SurfacePoints, surfac
 from wbloc.sensing.belief import Belief, LinkDistances
 from wbloc.sensing.belief import link_distances as compute_link_distances
 from wbloc.sensing.isolation import COARSE_SPACING, FINE_SPACING
-from wbloc.sensing.clearance import SelfClearance
+from wbloc.sensing.clearance import ObstacleClearance, SelfClearance
 from wbloc.sensing.manifold import ManifoldModel
+from wbloc.shapes import Shape
 
 if TYPE_CHECKING:
     from wbloc.sim import PandaBody
@@ -119,10 +120,10 @@ def _panda_bodies(panda: Panda, variant: Variant, seed: int) -> list[Body]:
 
 
 def make_field(scenario: Scenario) -> HeatField:
-    """A fresh HEDAC field over the scenario's grid and target."""
+    """A fresh HEDAC field over the scenario's grid and target, its known obstacles walls of the field."""
     f = scenario.field
     return HeatField(scenario.grid.grid(), scenario.target_density(), alpha=f.alpha, beta=f.beta, sigma=f.sigma,
-                     dt=scenario.run.dt, solver=f.solver, backend=f.backend)
+                     dt=scenario.run.dt, solver=f.solver, backend=f.backend, walls=scenario.wall_cells())
 
 
 def make_gains(scenario: Scenario, variant: Variant) -> ControlGains:
@@ -176,7 +177,7 @@ def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> B
     return Belief(model, scenario.target_box(), scenario.ball.radius, scenario.grid.grid(), link_distances(model),
                   miss_probability=b.miss_probability, point_std=b.point_std_m, outlier=b.outlier,
                   particles=b.particles, rng=rng, point_dof=b.point_dof, point_offset=b.point_offset_m,
-                  repeat=b.repeat_m, manifold=manifold, surface=surface)
+                  repeat=b.repeat_m, manifold=manifold, surface=surface, obstacles=scenario.obstacle_shapes())
 
 
 def link_distances(model: Panda) -> LinkDistances:
@@ -205,11 +206,17 @@ def self_clearance(model: Panda) -> SelfClearance:
     return SelfClearance(model, panda_surface(model, COARSE_SPACING), link_distances(model))
 
 
-def scene_knowledge(model: Panda, clearance: SelfClearance | None = None) -> SceneKnowledge:
-    """What the robot knows of its scene: the floor at its base's height, and its own body (with a
-    ``clearance``, the distances between its links: a robot that may touch itself)."""
+def scene_knowledge(model: Panda, clearance: SelfClearance | None = None,
+                    obstacles: Sequence[Shape] = ()) -> SceneKnowledge:
+    """What the robot knows of its scene: the floor at its base's height, the known ``obstacles``, and its
+    own body (with a ``clearance``, the distances between its links: a robot that may touch itself)."""
     return SceneKnowledge(model, float(model.base_position[2]), panda_surface(model, SCENE_SPACING),
-                          clearance=clearance)
+                          clearance=clearance, obstacles=obstacles)
+
+
+def obstacle_clearance(model: Panda, obstacles: Sequence[Shape]) -> ObstacleClearance:
+    """How the robot keeps away from the known obstacles: its surface samples against their solids."""
+    return ObstacleClearance(model, panda_surface(model, COARSE_SPACING), obstacles)
 
 
 #: Start configurations keep every joint this fraction of its range away from its limits:
@@ -217,6 +224,8 @@ def scene_knowledge(model: Panda, clearance: SelfClearance | None = None) -> Sce
 START_LIMIT_MARGIN = 0.1
 #: Start configurations keep every link origin this high above the base plane [m].
 FLOOR_CLEARANCE = 0.05
+#: Start configurations keep the arm this far [m] from the known obstacles (twice the clearance it keeps moving).
+OBSTACLE_CLEARANCE = 0.04
 #: Start configurations drawn before giving up (a few seconds): the explored part of the robot must
 #: fall inside the target box for at least about 1 in 1000 uniform draws.
 MAX_START_TRIES = 10_000
@@ -233,31 +242,32 @@ def collision_checker(robot: Robot) -> AbstractContextManager[PandaBody | None]:
 
 
 def initial_configuration(robot: Robot, box: Box, rng: np.random.Generator, body: PandaBody | None = None,
-                          max_tries: int = MAX_START_TRIES) -> np.ndarray:
+                          max_tries: int = MAX_START_TRIES, obstacles: tuple[int, ...] = ()) -> np.ndarray:
     """A uniformly drawn valid start: joints clear of their limits, the explored part inside ``box``.
 
     Planar: the final link inside. Panda: the end-effector inside, links clear of
     the floor and, if ``body`` (the Panda in a PyBullet client) is given, of each
-    other (it is teleported to each candidate).
+    other and by OBSTACLE_CLEARANCE of the client's bodies ``obstacles`` (it is teleported to each candidate).
     """
     lim = robot.limits
     margin = START_LIMIT_MARGIN * (lim.upper - lim.lower)
     valid = _planar_start_ok if isinstance(robot, PlanarArm) else _panda_start_ok
     for _ in range(max_tries):
         q = rng.uniform(lim.lower + margin, lim.upper - margin)
-        if valid(robot, box, q, body):
+        if valid(robot, box, q, body, obstacles):
             return q
     raise InfeasibleSetup(f"no valid start configuration in {max_tries} draws: the robot's "
                           f"{'final link' if isinstance(robot, PlanarArm) else 'end-effector'} must fit inside the "
                           f"box {box} with joints clear of their limits", "target")
 
 
-def _planar_start_ok(arm: PlanarArm, box: Box, q: np.ndarray, body: None) -> bool:
+def _planar_start_ok(arm: PlanarArm, box: Box, q: np.ndarray, body: None, obstacles: tuple[int, ...]) -> bool:
     return bool(box.contains(arm.link_corners(q)[-1]).all())
 
 
-def _panda_start_ok(panda: Panda, box: Box, q: np.ndarray, body: PandaBody | None) -> bool:
-    """End-effector inside the domain, links clear of the floor and of each other."""
+def _panda_start_ok(panda: Panda, box: Box, q: np.ndarray, body: PandaBody | None,
+                    obstacles: tuple[int, ...]) -> bool:
+    """End-effector inside the domain, links clear of the floor, of each other and of the obstacles."""
     links = list(range(1, 8))
     states = panda.link_states(q, links, np.zeros((7, 3)))
     ee = matmul(states.rotation[-1], panda.ee_point) + states.origin[-1]
@@ -265,8 +275,9 @@ def _panda_start_ok(panda: Panda, box: Box, q: np.ndarray, body: PandaBody | Non
         return False
     if np.any(states.origin[2:, 2] < panda.base_position[2] + FLOOR_CLEARANCE) or ee[2] < FLOOR_CLEARANCE:
         return False
-    return body is None or not body.collides_at(q)
+    return body is None or not body.collides_at(q, obstacles, OBSTACLE_CLEARANCE)
 
 
 __all__ = ["POLICIES", "collision_checker", "contact_isolator", "link_distances", "initial_configuration",
-           "make_agents", "make_field", "make_policy", "make_robot", "scene_knowledge", "self_clearance"]
+           "make_agents", "make_field", "make_policy", "make_robot", "obstacle_clearance", "scene_knowledge",
+           "self_clearance"]

@@ -20,7 +20,7 @@ def run_coverage_trial(scenario: Scenario, variant_name: str, trial: int) -> Cov
     robot = builders.make_robot(scenario.robot)
     policy = builders.make_policy(scenario, robot, variant_name, trial)
     with builders.collision_checker(robot) as body:
-        q = builders.initial_configuration(robot, scenario.target_box(), start_rng(seed), body)
+        q = builders.initial_configuration(robot, scenario.start_box(), start_rng(seed), body)
     steps, dt = scenario.run.steps, scenario.run.dt
     curve = np.empty(steps)
     path = np.empty((steps + 1, len(q)))

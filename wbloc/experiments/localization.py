@@ -11,6 +11,7 @@ Gymnasium environment step the world the same way.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from types import TracebackType
 from typing import Self
 
@@ -27,7 +28,8 @@ from wbloc.portable import cos, distance, dot, matmul, norm, sin, solve_spd3
 from wbloc.robots import Panda
 from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.belief import Belief
-from wbloc.sensing.clearance import SelfClearance
+from wbloc.sensing.clearance import CommandGuard, Guards, SelfClearance
+from wbloc.shapes import Shape, matrix_rpy, scene_distance
 from wbloc.sim import ContactDetector, ProprioceptiveDetector, TorqueDetector, Touch, World, other_collisions
 from wbloc.sim.render import Camera
 from wbloc.sim.meter import MotionMeter
@@ -44,6 +46,8 @@ SELF_CHECK_EVERY = 10
 MAX_BALL_TRIES = 1000
 #: Start configurations drawn again, at most, while a fixed ball is in the way.
 MAX_CLEAR_STARTS = 30
+#: A resting object stands this far [m] above its support (PyBullet's contact would hold it otherwise).
+SUPPORT_GAP_M = 0.001
 #: Where a free-motion run hides the ball: out of the Panda's reach, never touched [m].
 UNREACHABLE = (3.0, 3.0, 0.5)
 #: Damping [m] of the probes' least squares; ticks between the belief's snapshots (figures).
@@ -108,29 +112,84 @@ def make_detector(world: World, scenario: Scenario, ball_id: int, seed: int, mod
     limits = world.generator.limits if world.generator is not None else None  # the robot knows its own
     monitor = ContactMonitor(MomentumObserver(model, config.gain, world.dt_physics, world.gravity),
                              config.threshold_values(), builders.contact_isolator(model),
-                             builders.scene_knowledge(model, clearance), limits, config.probe_return_s)
+                             builders.scene_knowledge(model, clearance, scenario.obstacle_shapes()), limits,
+                             config.probe_return_s)
     return ProprioceptiveDetector(world, sensors, monitor, ball_id)
 
 
 def place_ball(world: World, scenario: Scenario, rng: np.random.Generator,
                max_tries: int = MAX_BALL_TRIES) -> np.ndarray:
-    """The ball's centre: the scenario's, or uniform with the ball fully inside the cube, clear of the robot."""
+    """The ball's centre: the scenario's, or uniform with the ball fully inside the cube, clear of the robot and
+    of the known obstacles."""
     ball = scenario.ball
     if ball.position is not None:
         return np.array(ball.position)
-    box = scenario.target_box()
+    box, obstacles = scenario.target_box(), scenario.obstacle_shapes()
     lo, hi = np.array(box.lower) + ball.radius, np.array(box.upper) - ball.radius
     probe = world.add_ball(lo, ball.radius, 0.0, dynamic=False)
     try:
         for _ in range(max_tries):
             centre = rng.uniform(lo, hi)
+            if obstacles and scene_distance(obstacles, centre)[0] < ball.radius + START_CLEARANCE:
+                continue
             world.move_body(probe, centre.tolist())
             if not world.closest(world.robot_id, probe, START_CLEARANCE):
                 return centre
     finally:
         world.remove_body(probe)
-    raise InfeasibleSetup(f"no ball position clear of the robot's start configuration in {max_tries} draws "
-                          f"(a smaller ball.radius, or a larger target box)", "ball.radius")
+    clear_of = "the robot's start configuration" + (" and the known obstacles" if obstacles else "")
+    raise InfeasibleSetup(f"no ball position clear of {clear_of} in {max_tries} draws (a smaller ball.radius, or a "
+                          f"larger target box)", "ball.radius")
+
+
+def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], rng: np.random.Generator,
+                 max_tries: int = MAX_BALL_TRIES) -> Shape:
+    """The hidden object's solid (``[object]``) at the scenario's pose, or at one drawn in the target box: upright
+    on its support with a uniform yaw (resting) or in a uniform orientation (free), clear of the robot's start
+    and of the known ``obstacles`` (body ids) by START_CLEARANCE (a resting object: its support aside)."""
+    o, box = scenario.object, scenario.target_box()
+    if o.position is not None:
+        return o.solid(o.position, o.rpy)
+    lower, upper = np.array(box.lower), np.array(box.upper)
+    upright = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    if o.resting:
+        across = float(np.hypot(*upright.half_extents[:2]))
+        lower[:2] += across
+        upper[:2] -= across
+        height = (box.lower[2] if o.support_z is None else o.support_z) + o.half_height + SUPPORT_GAP_M
+    else:
+        lower += upright.bounding_radius
+        upper -= upright.bounding_radius
+    probe = None
+    try:
+        for _ in range(max_tries):
+            if o.resting:
+                x, y = rng.uniform(lower[:2], upper[:2])
+                solid = o.solid((float(x), float(y), height), (0.0, 0.0, float(rng.uniform(-np.pi, np.pi))))
+            else:
+                position = tuple(float(v) for v in rng.uniform(lower, upper))
+                solid = o.solid(position, matrix_rpy(quaternion_matrix(rng.standard_normal(4))))
+            lift = START_CLEARANCE + 2 * SUPPORT_GAP_M if o.resting else 0.0  # its support is not in its way
+            test = replace(solid, position=(solid.position[0], solid.position[1], solid.position[2] + lift))
+            if probe is not None:
+                world.remove_body(probe)
+            probe = world.add_solid(test)
+            if not world.closest(world.robot_id, probe, START_CLEARANCE) and \
+                    not any(world.closest(probe, other, START_CLEARANCE) for other in obstacles):
+                return solid
+    finally:
+        if probe is not None:
+            world.remove_body(probe)
+    raise InfeasibleSetup(f"no pose of the object clear of the robot's start configuration and the known obstacles "
+                          f"in {max_tries} draws (a smaller object, or a larger target box)", "object")
+
+
+def quaternion_matrix(q: np.ndarray) -> np.ndarray:
+    """The rotation of quaternion (w, x, y, z), normalised here (uniform over rotations when q is normal)."""
+    w, x, y, z = np.asarray(q, dtype=float) / norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 class Probe:
@@ -428,11 +487,11 @@ class Search:
     detection on the ball ends the search (or, with a ``tracker`` that
     localizes, the touch that localizes the ball), as does the budget. What
     else the robot touches is sampled (OTHERS_CHECK_EVERY). With a ``clearance`` the
-    robot's commands keep its links apart (:class:`wbloc.sensing.clearance.SelfClearance`).
+    robot's commands keep its links apart and away from the known obstacles (:mod:`wbloc.sensing.clearance`).
     """
 
     def __init__(self, world: World, detector: Detector, ball: int, budget_s: float,
-                 tracker: BeliefTracker | None = None, clearance: SelfClearance | None = None) -> None:
+                 tracker: BeliefTracker | None = None, clearance: CommandGuard | None = None) -> None:
         self.world, self.detector, self.ball, self.tracker = world, detector, ball, tracker
         self.clearance = clearance
         self.max_ticks = int(round(budget_s / world.control_dt))
@@ -552,20 +611,32 @@ class LocalizationTrial:
         #: The robot's own model: the simulated Panda's kinematics, its dynamics with the sensing errors.
         self.model = robot = robot_model(scenario, world, self.seed)
         self.policy = builders.make_policy(scenario, robot, self.variant, self.trial, self._factory, self.seed)
+        obstacles = scenario.obstacle_shapes()
+        blocked = tuple(world.add_obstacle(shape) for shape in obstacles)
         rng = start_rng(self.seed)
-        q0 = builders.initial_configuration(robot, scenario.target_box(), rng, world.panda)
+        q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked)
         world.reset_arm(q0)
-        self.centre = np.array(UNREACHABLE) if self._free_motion else \
-            place_ball(world, scenario, trial_stream(self.seed, Stream.BALL))
-        b = scenario.ball
-        self.ball = world.add_ball(self.centre, b.radius, b.mass, b.dynamic, b.stiffness, b.damping, b.friction)
+        #: The hidden object's solid (``[object]``; None: the ball) and its centre.
+        self.solid = None
+        if scenario.object is not None and not self._free_motion:
+            self.solid = place_object(world, scenario, blocked, trial_stream(self.seed, Stream.BALL))
+            self.centre = np.array(self.solid.position)
+            self.ball = world.add_solid(self.solid)
+            if scenario.object.stiffness is not None:
+                o = scenario.object
+                world.make_compliant(self.ball, o.stiffness, o.damping, o.friction)
+        else:
+            self.centre = np.array(UNREACHABLE) if self._free_motion else \
+                place_ball(world, scenario, trial_stream(self.seed, Stream.BALL))
+            b = scenario.ball
+            self.ball = world.add_ball(self.centre, b.radius, b.mass, b.dynamic, b.stiffness, b.damping, b.friction)
         redrawn = 0
         while world.closest(world.robot_id, self.ball, START_CLEARANCE):  # a fixed ball in the way
             if redrawn == MAX_CLEAR_STARTS:
                 where = [round(float(v), 4) for v in self.centre]
                 raise InfeasibleSetup(f"the ball at {where} is in the way of every one of {MAX_CLEAR_STARTS + 1} "
                                       f"start configurations drawn", "ball.position")
-            q0 = builders.initial_configuration(robot, scenario.target_box(), rng, world.panda)
+            q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked)
             world.reset_arm(q0)
             redrawn += 1
         self.truth = ContactDetector(world, self.ball)
@@ -586,7 +657,10 @@ class LocalizationTrial:
                 field.set_target(belief.occupancy())
         #: The belief the record reports, if the scenario keeps one for this variant.
         self.tracker = tracker if tracks else None
-        self.search = Search(world, self.detector, self.ball, scenario.world.budget_s, tracker, clearance)
+        guards = ([clearance] if clearance else []) + ([builders.obstacle_clearance(robot, obstacles)] if obstacles
+                                                        else [])
+        guard = None if not guards else guards[0] if len(guards) == 1 else Guards(guards)
+        self.search = Search(world, self.detector, self.ball, scenario.world.budget_s, tracker, guard)
 
     def __enter__(self) -> Self:
         return self
@@ -616,6 +690,8 @@ class LocalizationTrial:
         # the centre lies one radius out from the contact point, along the normal away from the robot
         estimate = found.point + radius * found.normal if located and proprioceptive else \
             found.point - radius * found.normal if located else None
+        if self.solid is not None:  # one touch implies no centre of an object (no belief over its pose yet)
+            estimate = None
         belief = tracker.belief if tracker is not None else None
         localizing = tracker is not None and tracker.localize and tracker.touches
         if localizing:
@@ -633,6 +709,7 @@ class LocalizationTrial:
             contact_point=tuple(float(v) for v in found.point) if located else None,
             estimate=tuple(float(v) for v in estimate) if estimate is not None else None,
             estimate_error_m=error, ball_position=tuple(float(v) for v in self.centre),
+            object_rpy=self.solid.rpy if self.solid is not None else None,
             true_touch_s=float(first_truth.time_s) if first_truth else None,
             detection_delay_s=(time_s - first_truth.time_s) if (found and first_truth) else None,
             other_collisions=tuple(sorted(search.others)),

@@ -111,6 +111,7 @@ class LocalizationRecord(TrialRecord):
     first touch), truth_level (the share of the belief nearer its mean than the
     true centre, at the end: uniform on [0, 1] when the belief is calibrated),
     effective_samples (Kish's, of its particles at the end).
+    object_rpy [rad]: a hidden object's true orientation (``ball_position``: its centre; None for a ball).
     peak_acceleration_ratio, peak_jerk_ratio, peak_torque_rate_ratio: the largest
     |q_ddot_j| / a_max_j, |jerk_j| / j_max_j and |tau_dot_j| / tau_dot_max over the
     joints and the physics steps outside contact with the ball, from the simulated
@@ -172,6 +173,7 @@ class LocalizationRecord(TrialRecord):
     stop_distance_m: float | None = None
     truth_level: float | None = bounded(None, ge=0, le=1)
     effective_samples: float | None = bounded(None, ge=0)
+    object_rpy: tuple[float, float, float] | None = None
     curve: np.ndarray | None = _array()
     path: np.ndarray | None = _array()
     image: np.ndarray | None = _array()

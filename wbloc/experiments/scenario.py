@@ -33,8 +33,10 @@ from wbloc.hedac import ControlGains, Grid
 from wbloc.hedac import targets
 from wbloc.hedac.field import eps_from_sigma, explicit_substeps, footprint_radius_cells
 from wbloc.hedac.grid import Box
+from wbloc.models import urdf_shapes
 from wbloc.robots import panda_identified
 from wbloc.sensing.monitor import RETURN_MAX_S, RETURN_S
+from wbloc.shapes import Shape, scene_distance
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "localization.toml"
@@ -161,13 +163,23 @@ class PandaRobotConfig(Config):
     its links collide with each other in the simulation, and the robot keeps them apart by its own
     geometry (false: they pass through each other, as in earlier results).; ``limits``: ``panda``,
     every servo command within Franka's velocity, acceleration and jerk limits (docs/limits.md), or
-    ``none``, the velocity servo driven at the commanded velocity as given (earlier results)."""
+    ``none``, the velocity servo driven at the commanded velocity as given (earlier results);
+    ``start_lower``, ``start_upper`` [m]: the box its end-effector starts in (default: the target box; in front of
+    a shelf rather than inside it)."""
 
     kind: Literal["panda"]
     base: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-MAX_EXTENT, le=MAX_EXTENT)
     dynamics: Literal["identified", "pybullet_data"] = "identified"
     self_collision: bool = True
     limits: Literal["panda", "none"] = "panda"
+    start_lower: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
+    start_upper: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
+
+    def check(self) -> None:
+        if (self.start_lower is None) != (self.start_upper is None):
+            raise ScenarioError("give both start_lower and start_upper, or neither", "start_lower")
+        if self.start_lower is not None and not all(a < b for a, b in zip(self.start_lower, self.start_upper)):
+            raise ScenarioError("start_lower must be below start_upper on every axis", "start_lower")
 
     @property
     def n_links(self) -> int:
@@ -206,6 +218,87 @@ class BallConfig(Config):
     stiffness: float | None = bounded(None, gt=0, le=1e9)
     damping: float | None = bounded(None, ge=0, le=1e7)
     friction: float = bounded(0.0, ge=0, le=10)
+
+
+#: What an obstacle's ``size`` holds, per shape.
+SHAPE_SIZES = {"box": "[x, y, z] (its extents)", "cylinder": "[radius, length]", "sphere": "[radius]"}
+
+
+@dataclass(frozen=True)
+class ObstacleConfig(Config):
+    """A known object of the scene (``[[obstacles]]``): in the physics, in the robot's knowledge of its scene and
+    in the exploration (no target inside it, no heat through it, a margin kept from it).
+
+    Either ``shape`` (``box``: ``size`` its full extents [m]; ``cylinder``: ``size`` = [radius, length], its
+    axis its own z; ``sphere``: ``size`` = [radius]) or ``urdf``, a model file of such collision shapes
+    (relative to the scenario's folder; the bundled ones are in ``urdf/``: ``"../urdf/table.urdf"`` from a
+    bundled scenario); ``position`` [m] and ``rpy`` [rad] place it in the world.
+    """
+
+    name: str = ""
+    shape: Literal["box", "cylinder", "sphere"] | None = None
+    size: tuple[float, ...] = bounded((), gt=0, le=MAX_EXTENT)
+    urdf: str | None = None
+    position: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-MAX_EXTENT, le=MAX_EXTENT)
+    rpy: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-10.0, le=10.0)
+
+    def check(self) -> None:
+        if (self.shape is None) == (self.urdf is None):
+            raise ScenarioError("give either shape (with size) or urdf")
+        if self.urdf is not None and self.size:
+            raise ScenarioError("size is the model file's: give it for a shape only", "size")
+        if self.shape is not None and len(self.size) != len(SHAPE_SIZES[self.shape].split(",")):
+            raise ScenarioError(f"a {self.shape} needs size = {SHAPE_SIZES[self.shape]}, got {len(self.size)} "
+                                f"values", "size")
+
+    def shapes(self, base_dir: Path, label: str) -> tuple[Shape, ...]:
+        """The obstacle's solids in the world (a model file's read from ``base_dir``), named after ``label``."""
+        name = self.name or label
+        if self.shape is not None:
+            return (Shape(self.shape, self.size, self.position, self.rpy, name),)
+        try:
+            parts = urdf_shapes(base_dir / self.urdf)
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(f"{show_value(self.urdf)}: {exc}", "urdf") from None
+        return tuple(replace(s.moved(self.position, self.rpy), name=f"{name}/{s.name.split('/', 1)[-1]}")
+                     for s in parts)
+
+
+@dataclass(frozen=True)
+class ObjectConfig(Config):
+    """The hidden object when it is not a ball (``[object]``; without it the ``[ball]`` is hidden): a rigid,
+    fixed solid of ``shape`` (``box``: ``size`` its extents [m]; ``cylinder``: [radius, length], its axis its
+    own z) whose pose is drawn per trial in the target box, clear of the known obstacles and of the robot's
+    start. ``resting``: it stands upright on the plane z = ``support_z`` [m] (default: the target box's
+    floor), its position on it and its yaw drawn uniformly; else free, its orientation drawn uniformly.
+    ``position`` [m] with ``rpy`` [rad]: one pose for every trial instead. stiffness [N/m], damping [N s/m]
+    and friction: a compliant contact as the ball's (the compliance of the robot and the object in series;
+    unset: PyBullet's rigid contact).
+    """
+
+    shape: Literal["box", "cylinder"]
+    size: tuple[float, ...] = bounded(gt=0, le=10)
+    resting: bool = True
+    support_z: float | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
+    position: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
+    rpy: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-10.0, le=10.0)
+    stiffness: float | None = bounded(None, gt=0, le=1e9)
+    damping: float = bounded(0.0, ge=0, le=1e7)
+    friction: float = bounded(0.0, ge=0, le=10)
+
+    def check(self) -> None:
+        if len(self.size) != len(SHAPE_SIZES[self.shape].split(",")):
+            raise ScenarioError(f"a {self.shape} needs size = {SHAPE_SIZES[self.shape]}, got {len(self.size)} "
+                                f"values", "size")
+
+    def solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float]) -> Shape:
+        """The object's solid at a pose."""
+        return Shape(self.shape, self.size, position, rpy, "object")
+
+    @property
+    def half_height(self) -> float:
+        """[m] how far above its support an upright object's centre is."""
+        return float(self.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents[2])
 
 
 def _per_joint(values: tuple[float, ...], field: str) -> None:
@@ -597,6 +690,8 @@ class Scenario(Config):
     report: ReportConfig = ReportConfig()
     smc: SmcConfig = SmcConfig()
     belief: BeliefConfig = BeliefConfig()
+    obstacles: tuple[ObstacleConfig, ...] = ()
+    object: ObjectConfig | None = None
     base_dir: Path = _internal(Path("."))
     allow_policy_code: bool = _internal(False)
 
@@ -636,7 +731,11 @@ class Scenario(Config):
             self._check_reach()
         else:
             self._check_planar_reach()
-        if self.kind == "localization":
+        if self.obstacles:
+            self._check_obstacles()
+        if self.object is not None:
+            self._check_object()
+        elif self.kind == "localization":
             self._check_ball()
         beliefs = [i for i, v in enumerate(self.variants) if v.target == "belief"]
         if beliefs and (self.kind != "localization" or self.detector.kind != "momentum"):
@@ -696,6 +795,13 @@ class Scenario(Config):
         upper = np.minimum(t.upper or grid.upper, grid.upper)
         return Box(tuple(float(v) for v in lower), tuple(float(v) for v in upper))
 
+    def start_box(self) -> Box:
+        """Where the robot's end-effector starts: ``robot.start_lower``..``start_upper``, else the target box."""
+        r = self.robot
+        if isinstance(r, PandaRobotConfig) and r.start_lower is not None:
+            return Box(r.start_lower, r.start_upper)
+        return self.target_box()
+
     @property
     def box_table(self) -> str:
         """The table that sets :meth:`target_box`: ``target`` (its lower and upper) or ``grid``."""
@@ -732,6 +838,58 @@ class Scenario(Config):
             if np.any(p - b.radius < np.array(box.lower)) or np.any(p + b.radius > np.array(box.upper)):
                 raise ScenarioError(f"{list(b.position)} does not hold the ball fully inside the target box "
                                     f"{box}", "ball.position")
+
+    def _check_obstacles(self) -> None:
+        if self.kind != "localization":
+            raise ScenarioError("known obstacles need kind = 'localization' (a scene in the physics)", "obstacles")
+        if self.field.solver != "explicit":
+            raise ScenarioError("known obstacles insulate the heat field, which the DCT solver cannot: use "
+                                "solver = \"explicit\"", "field.solver")
+        shapes = self.obstacle_shapes()
+        if self.ball.position is not None:
+            gap = float(scene_distance(shapes, np.array([self.ball.position]))[0]) - self.ball.radius
+            if gap < 0:
+                raise ScenarioError(f"the ball at {list(self.ball.position)} overlaps a known obstacle "
+                                    f"({-gap * 1000:.0f} mm into it)", "ball.position")
+
+    def _check_object(self) -> None:
+        o, box = self.object, self.target_box()
+        if self.kind != "localization":
+            raise ScenarioError("a hidden object needs kind = 'localization'", "object")
+        tracking = [i for i, v in enumerate(self.variants) if self.tracks_belief(v)]
+        if tracking:
+            raise ScenarioError("the belief localizes a ball: a belief over an object's pose is not built yet "
+                                "(hide a [ball], or drop the belief)", f"variants[{tracking[0]}].target"
+                                if self.variants[tracking[0]].target == "belief" else "belief.track")
+        reach = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).bounding_radius
+        size = min(u - lo for lo, u in zip(box.lower, box.upper))
+        if o.position is None and (2 * reach >= size if not o.resting else 2 * reach >= min(
+                box.upper[0] - box.lower[0], box.upper[1] - box.lower[1])):
+            raise ScenarioError(f"an object {2 * reach:.3g} m across does not fit in the target box {box}", "object.size")
+        if o.resting and o.support_z is not None and not box.lower[2] - 1e-9 <= o.support_z < box.upper[2]:
+            raise ScenarioError(f"the support at z = {o.support_z:g} m is not within the target box's heights "
+                                f"[{box.lower[2]:g}, {box.upper[2]:g})", "object.support_z")
+        if o.position is not None:
+            if not np.all((np.array(o.position) >= box.lower) & (np.array(o.position) <= box.upper)):
+                raise ScenarioError(f"{list(o.position)} is not inside the target box {box}", "object.position")
+            if self.obstacles:
+                inside = scene_distance(self.obstacle_shapes(), np.array([o.position]))[0]
+                if inside < 0:
+                    raise ScenarioError(f"the object at {list(o.position)} has its centre inside a known obstacle",
+                                        "object.position")
+
+    def obstacle_shapes(self) -> tuple[Shape, ...]:
+        """The known obstacles' solids in the world (their model files read from ``base_dir``, once)."""
+        return _obstacle_shapes(self.obstacles, self.base_dir)
+
+    def wall_cells(self) -> np.ndarray | None:
+        """Whether each cell of the grid is taken by a known obstacle (bool, the grid's shape): its centre
+        within half a cell of one, so that a board thinner than a cell still walls off every row of cells
+        across it; None without obstacles."""
+        if not self.obstacles:
+            return None
+        grid = self.grid.grid()
+        return (scene_distance(self.obstacle_shapes(), grid.centres()) < grid.cell / 2).reshape(grid.shape)
 
     def variant(self, name: str) -> Variant:
         for v in self.variants:
@@ -800,9 +958,19 @@ class Scenario(Config):
             self.belief.track or variant.target == "belief")
 
     def target_density(self) -> np.ndarray:
-        """p on the grid, normalised (loads files relative to ``base_dir``)."""
+        """p on the grid, normalised (loads files relative to ``base_dir``); zero in the cells of known
+        obstacles (:meth:`wall_cells`)."""
         grid, t = self.grid.grid(), self.target
         name = {"image": t.image, "npy": t.array}.get(t.kind)
+        walls = self.wall_cells()
+        if walls is not None:
+            try:
+                return targets.normalized(grid, self._target_density(grid, t, name) * ~walls)
+            except ValueError:
+                raise ScenarioError("the known obstacles fill the whole target", "obstacles") from None
+        return self._target_density(grid, t, name)
+
+    def _target_density(self, grid: Grid, t: TargetConfig, name: str | None) -> np.ndarray:
         try:
             if t.kind == "uniform":
                 return targets.uniform_box(grid, t.lower or grid.lower, t.upper or grid.upper)
@@ -816,6 +984,17 @@ class Scenario(Config):
             key = {"image": "image", "npy": "array"}.get(t.kind, "kind")
             raise ScenarioError(f"{show_value(name)}: {exc}" if name else str(exc), f"target.{key}") from None
 
+
+
+@functools.lru_cache(maxsize=16)
+def _obstacle_shapes(obstacles: tuple[ObstacleConfig, ...], base_dir: Path) -> tuple[Shape, ...]:
+    shapes: list[Shape] = []
+    for i, obstacle in enumerate(obstacles):
+        try:
+            shapes += obstacle.shapes(base_dir, f"obstacle{i}")
+        except ScenarioError as exc:
+            raise exc.within(f"obstacles[{i}]") from None
+    return tuple(shapes)
 
 
 _KEY_PART = r"""(?:(?<![A-Za-z0-9_-])[A-Za-z0-9_-]++|"(?:[^"\\\n]|\\.)*+"|'[^'\n]*+')"""

@@ -105,6 +105,40 @@ def laplacian_neumann(u: np.ndarray, cell: float) -> np.ndarray:
     return lap / cell**2
 
 
+def laplacian_walled(u: np.ndarray, cell: float, walls: np.ndarray) -> np.ndarray:
+    """Eq. 5's Laplacian with insulated walls inside the domain as well as on its border: a neighbour in a
+    wall cell (``walls``, bool) or beyond the border is a ghost copying the cell, so no heat flows through
+    (Ivic et al. treat obstacles as such borders); 0 in the wall cells themselves."""
+    free = ~walls
+    padded = np.pad(u, 1, mode="edge")
+    padded_free = np.pad(free, 1, mode="constant", constant_values=False)
+    lap = np.zeros_like(u)
+    for k in range(u.ndim):
+        for shift in (0, 2):
+            index = _inner(u.ndim, k)
+            neighbour = np.take(padded, range(shift, u.shape[k] + shift), axis=k)[index]
+            open_ = np.take(padded_free, range(shift, u.shape[k] + shift), axis=k)[index]
+            lap = lap + np.where(open_, neighbour - u, 0.0)
+    return np.where(free, lap, 0.0) / cell**2
+
+
+def fill_walls(u: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """``u`` with each wall cell holding the mean of its free face neighbours (0 with none): the ghost
+    values an insulated wall implies, so that a field sampled next to a wall has no gradient across it.
+    The heat step never reads them (:func:`laplacian_walled`)."""
+    free = ~walls
+    padded = np.pad(u, 1, mode="constant")
+    padded_free = np.pad(free, 1, mode="constant", constant_values=False)
+    total, count = np.zeros_like(u), np.zeros_like(u)
+    for k in range(u.ndim):
+        for shift in (0, 2):
+            index = _inner(u.ndim, k)
+            open_ = np.take(padded_free, range(shift, u.shape[k] + shift), axis=k)[index]
+            total = total + np.where(open_, np.take(padded, range(shift, u.shape[k] + shift), axis=k)[index], 0.0)
+            count = count + open_
+    return np.where(walls, np.where(count > 0, total / np.maximum(count, 1), 0.0), u)
+
+
 def _inner(ndim: int, skip: int) -> tuple[slice, ...]:
     return tuple(slice(None) if k == skip else slice(1, -1) for k in range(ndim))
 
@@ -115,13 +149,17 @@ def explicit_substeps(grid: Grid, alpha: float, dt: float) -> int:
     return max(1, math.ceil(alpha * dt / grid.cell**2 / limit - 1e-12))
 
 
-def heat_step_explicit(grid: Grid, u: np.ndarray, s: np.ndarray, alpha: float, beta: float, dt: float) -> np.ndarray:
-    """Eq. 4 over one tick, forward Euler on the 2d+1-point stencil, source held fixed."""
+def heat_step_explicit(grid: Grid, u: np.ndarray, s: np.ndarray, alpha: float, beta: float, dt: float,
+                       walls: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 4 over one tick, forward Euler on the 2d+1-point stencil, source held fixed; with ``walls``
+    (bool cells) insulated walls inside the domain (:func:`laplacian_walled`), their cells filled after
+    the tick (:func:`fill_walls`)."""
     n = explicit_substeps(grid, alpha, dt)
     h = dt / n
     for _ in range(n):
-        u = u + h * (alpha * laplacian_neumann(u, grid.cell) + beta * s)
-    return u
+        lap = laplacian_neumann(u, grid.cell) if walls is None else laplacian_walled(u, grid.cell, walls)
+        u = u + h * (alpha * lap + beta * s)
+    return u if walls is None else fill_walls(u, walls)
 
 
 class DctHeatSolver:
@@ -164,7 +202,8 @@ class HeatField:
 
     One :meth:`step` per control tick does eq. 7 (coverage of the agents'
     positions over the tick), eqs. 9, 2, 1, 3 (coverage density, residual,
-    source), then eqs. 4-5 (diffusion over the tick). :meth:`sample` reads
+    source), then eqs. 4-5 (diffusion over the tick; ``walls``, bool cells: insulated walls inside
+    the domain, the known obstacles, whose cells hold the ghost values the walls imply). :meth:`sample` reads
     temperature and gradient at points; :attr:`ergodicity` is eq. 20 divided
     by its value before any coverage (1 at the start, 0 for full coverage);
     :attr:`retargets` counts the calls of :meth:`set_target`.
@@ -181,10 +220,14 @@ class HeatField:
         dt: float,
         solver: Solver = "explicit",
         backend: Backend = "numba",
+        walls: np.ndarray | None = None,
     ):
         if target.shape != grid.shape:
             raise ValueError(f"target shape {target.shape} != grid shape {grid.shape}")
+        if walls is not None and (walls.shape != grid.shape or solver != "explicit"):
+            raise ValueError("walls need the grid's shape and the explicit solver")
         self.grid, self.alpha, self.beta, self.dt = grid, alpha, beta, dt
+        self.walls = None if walls is None or not walls.any() else np.asarray(walls, dtype=bool)
         self.eps = eps_from_sigma(sigma)
         self.backend: Backend = backend
         self.solver: Solver = solver
@@ -205,7 +248,8 @@ class HeatField:
         self._fast = FastField(grid, self.coverage, self.target, self._source, self.u, eps=self.eps,
                                radius=footprint_radius_cells(grid, self.eps),
                                reach=footprint_reach_cells(grid, self.eps), coef=self._coef, beta_h=self._beta_h,
-                               n_sub=self._n_sub, explicit=self._dct is None) if backend == "numba" else None
+                               n_sub=self._n_sub, explicit=self._dct is None,
+                               walls=self.walls) if backend == "numba" else None
 
     def set_target(self, density: np.ndarray) -> None:
         """Make ``density`` (non-negative, the grid's shape; normalised here) the target p of eq. 2 from
@@ -216,6 +260,8 @@ class HeatField:
         density = np.asarray(density, dtype=float)
         if density.shape != self.grid.shape:
             raise ValueError(f"target shape {density.shape} != grid shape {self.grid.shape}")
+        if self.walls is not None:
+            density = np.where(self.walls, 0.0, density)  # no target inside a wall
         total = self.grid.integral(density)
         if not total > 0 or not np.all(density >= 0):
             raise ValueError("a target must be non-negative with a positive integral")
@@ -244,7 +290,7 @@ class HeatField:
         if self._dct is not None:
             self.u = self._dct.step(self.u, self._source)
         else:
-            self.u = heat_step_explicit(g, self.u, self._source, self.alpha, self.beta, self.dt)
+            self.u = heat_step_explicit(g, self.u, self._source, self.alpha, self.beta, self.dt, self.walls)
 
     def step_padded(self, points3: np.ndarray) -> float:
         """The compiled path's :meth:`step`, given points as contiguous (N, 3) (2-D points padded)."""

@@ -36,7 +36,7 @@ in each link's frame (:class:`LinkDistances`).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import numba
 import numpy as np
@@ -48,6 +48,7 @@ from wbloc.portable import (cholesky3, cos, distance, exp, log, matmul, norm, si
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.isolation import SurfacePoints, surface_points
 from wbloc.sensing.manifold import ContactManifold, ManifoldModel, squared_length
+from wbloc.shapes import Shape, scene_distance
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -371,8 +372,11 @@ class Belief:
                  miss_probability: float, point_std: float, outlier: float, particles: int,
                  rng: np.random.Generator, noticed: float = NOTICED_M, direction_kappa: float = 7.5,
                  point_dof: float | None = None, point_offset: float = 0.0, repeat: float | None = None,
-                 manifold: ManifoldModel | None = None, surface: SurfacePoints | None = None) -> None:
+                 manifold: ManifoldModel | None = None, surface: SurfacePoints | None = None,
+                 obstacles: Sequence[Shape] = ()) -> None:
         self.model, self.radius, self.grid, self.distances = model, radius, grid, distances
+        #: The known obstacles: no centre lies closer than a radius to one.
+        self.obstacles = tuple(obstacles)
         self.miss_probability, self.point_std, self.outlier = miss_probability, point_std, outlier
         self.point_dof, self.point_offset = point_dof, point_offset
         #: A touch this close [m] to an earlier one repeats its isolation error (default: two point stds).
@@ -397,7 +401,8 @@ class Belief:
         mesh = np.meshgrid(*[axes[k][keep[k]] for k in range(3)], indexing="ij")
         #: The centres of the grid's cells in the prior box (C order) and their weights, carved throughout.
         self.cells = np.ascontiguousarray(np.stack([m.ravel() for m in mesh], axis=1))
-        self.cell_weights = np.full(len(self.cells), 1.0 / len(self.cells))
+        possible = self.in_prior(self.cells)  # all of them but those the known obstacles take
+        self.cell_weights = possible / float(np.count_nonzero(possible))
         self._cell_swept = np.zeros(len(self.cells), dtype=np.bool_)
         # each cell spans half a cell about its centre, the outermost ones out to the prior box's faces: the
         # cells tile the box, each weight spread uniformly over its cell
@@ -524,8 +529,11 @@ class Belief:
         return (1.0 - self.outlier) * self.touch_density(centres, point, normal) + self.outlier / self._volume
 
     def in_prior(self, centres: np.ndarray) -> np.ndarray:
-        """(M,) whether centres (M, 3) lie in the prior box."""
-        return np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
+        """(M,) whether centres (M, 3) lie in the prior box, a radius clear of the known obstacles."""
+        inside = np.all((centres >= self.prior_box.lower) & (centres <= self.prior_box.upper), axis=1)
+        if self.obstacles:
+            inside &= scene_distance(self.obstacles, centres) >= self.radius
+        return inside
 
     def _cell_of(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each centre's cell index and whether it lies in the prior box."""

@@ -1,14 +1,18 @@
-"""The robot keeps its links apart by its own geometry, as it keeps its joint limits.
+"""The robot keeps its links apart, and away from the known obstacles, by its own geometry, as it keeps its
+joint limits.
 
 A velocity damper on the commanded joint velocity (B. Faverjon and P. Tournassoud, "A local based
 approach for path planning of manipulators with a high number of degrees of freedom", ICRA 1987):
 for each pair of links that are not neighbours, d the distance between them by the robot's model (its
-surface samples of one link looked up in the other's signed-distance grid), the joint velocity is
+surface samples of one link looked up in the other's signed-distance grid), and for each link and known
+obstacle (the samples' exact distance to the obstacle's solid, :mod:`wbloc.shapes`), the joint velocity is
 corrected, least norm, so that d_dot = g^T q_dot >= -(d - d_s) / T: the pair may close in at most
 at the rate that reaches the safety distance d_s in T, and never inside it.
 """
 
 from __future__ import annotations
+
+from typing import Protocol, Sequence
 
 import numba
 import numpy as np
@@ -17,6 +21,7 @@ from wbloc.portable import matmul
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.belief import LinkDistances, signed_distance
 from wbloc.sensing.isolation import SurfacePoints
+from wbloc.shapes import Shape, packed, shape_distance
 
 #: The safety distance d_s [m] kept between links that are not neighbours (the model's distance
 #: overestimates the hulls' by a few mm: up to the grid's half diagonal, 4 mm, and less than the samples' spacing)
@@ -189,4 +194,155 @@ class SelfClearance:
                         rotation, origin, axes, self.distances.reach, self.safety_m, self.damper_s)
         return q_dot
 
-__all__ = ["SelfClearance", "damped_velocity", "pair_distances", "sample_distances"]
+#: The distance [m] the model keeps from the known obstacles: its surface samples lie up to 6 mm inside the
+#: links' convex hulls where they meet a board (the hull's vertices fall between samples), and PyBullet
+#: reports a contact a few mm early.
+OBSTACLE_SAFETY_M = 0.02
+
+
+@numba.njit(cache=True, nogil=True)
+def obstacle_distances(starts, local, centres, radii, rot, origin, kinds, sizes, rotations, positions, reach,
+                       out_distance, out_point):
+    """For each link a (1-based) and packed shape k (:func:`wbloc.shapes.packed`): the least signed distance of
+    a's surface samples to k, and its sample's index, into ``out_distance[a - 1, k]``, ``out_point[a - 1, k]``
+    (reach and -1 when a's bounding sphere (``centres``, ``radii`` in its frame) is farther than reach from
+    k: a distance moves by at most the distance moved, so no sample can then be nearer)."""
+    for a in range(starts.size - 1):
+        c = _rotate(rot[a], centres[a]) + origin[a]
+        r = rot[a]
+        for k in range(kinds.size):
+            out_distance[a, k], out_point[a, k] = reach, -1
+            if shape_distance(kinds[k], sizes[k], rotations[k], positions[k], c[0], c[1], c[2]) - radii[a] > reach:
+                continue
+            for m in range(starts[a], starts[a + 1]):
+                x, y, z = local[m, 0], local[m, 1], local[m, 2]
+                d = shape_distance(kinds[k], sizes[k], rotations[k], positions[k],
+                                   r[0, 0] * x + r[0, 1] * y + r[0, 2] * z + origin[a, 0],
+                                   r[1, 0] * x + r[1, 1] * y + r[1, 2] * z + origin[a, 1],
+                                   r[2, 0] * x + r[2, 1] * y + r[2, 2] * z + origin[a, 2])
+                if d < out_distance[a, k]:
+                    out_distance[a, k], out_point[a, k] = d, m
+
+
+#: Passes over the obstacle damper's constraints: correcting one pair may break another's (projections onto
+#: half-spaces in turn converge to their intersection).
+DAMPER_PASSES = 8
+
+
+@numba.njit(cache=True, nogil=True)
+def obstacle_damped_velocity(q_dot, distance, index, local, rot, origin, axes, kinds, sizes, rotations, positions,
+                             reach, safety, damper):
+    """The velocity damper of the module docstring against the known obstacles, on ``q_dot`` (7,) in place:
+    for each (link a, shape k) within ``reach``, p the sample ``index`` nearest k, n the shape's outward
+    normal there (its distance's central difference), d_dot = g . q_dot with g_j = z_j . ((p - o_j) x n)
+    over the joints up to a; q_dot += max(0, -(d - safety) / damper - g . q_dot) g / |g|^2 for each pair in
+    turn, the closest first, over up to DAMPER_PASSES passes until none falls short."""
+    flat = distance.ravel()
+    shapes = distance.shape[1]
+    order = np.argsort(flat)
+    near = 0
+    while near < order.size and flat[order[near]] < reach:
+        near += 1
+    rows = np.zeros((near, q_dot.size))
+    floors = np.empty(near)
+    step = 1e-5
+    for c in range(near):
+        f = order[c]
+        a, k = f // shapes, f % shapes
+        p = _rotate(rot[a], local[index[a, k]]) + origin[a]
+        n = np.empty(3)
+        for i in range(3):
+            hi, lo = p.copy(), p.copy()
+            hi[i] += step
+            lo[i] -= step
+            n[i] = (shape_distance(kinds[k], sizes[k], rotations[k], positions[k], hi[0], hi[1], hi[2])
+                    - shape_distance(kinds[k], sizes[k], rotations[k], positions[k], lo[0], lo[1], lo[2])) / (2 * step)
+        size = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        floors[c] = -(flat[f] - safety) / damper
+        if size < 1e-9:
+            continue
+        for j in range(a + 1):  # the joints that move link a (0-based a: joints 1 .. a + 1)
+            r = p - origin[j]
+            rows[c, j] = (axes[j, 0] * (r[1] * n[2] - r[2] * n[1]) + axes[j, 1] * (r[2] * n[0] - r[0] * n[2])
+                          + axes[j, 2] * (r[0] * n[1] - r[1] * n[0])) / size
+    for _ in range(DAMPER_PASSES):
+        corrected = False
+        for c in range(near):
+            norm2, rate = 0.0, 0.0
+            for j in range(q_dot.size):  # in order: numba's @ calls the CPU's BLAS
+                norm2 += rows[c, j] * rows[c, j]
+                rate += rows[c, j] * q_dot[j]
+            shortfall = floors[c] - rate
+            if shortfall > 1e-9 and norm2 > 1e-12:
+                q_dot += (shortfall / norm2) * rows[c]
+                corrected = True
+        if not corrected:
+            break
+
+
+class ObstacleClearance:
+    """The velocity damper of the module docstring between the robot's links and the scene's known obstacles.
+
+    points: samples of the links' surfaces (sorted by link); shapes: the obstacles; reach [m]: pairs
+    farther apart are not damped (nor looked at closely); safety_m [m], damper_s [s].
+    """
+
+    def __init__(self, model: Panda, points: SurfacePoints, shapes: Sequence[Shape], reach: float = 0.1,
+                 safety_m: float = OBSTACLE_SAFETY_M, damper_s: float = DAMPER_S) -> None:
+        if np.any(np.diff(points.link) < 0):
+            raise ValueError("surface samples must be sorted by link")
+        self.model, self.points, self.shapes = model, points, tuple(shapes)
+        self.reach, self.safety_m, self.damper_s = reach, safety_m, damper_s
+        self._packed = packed(self.shapes)
+        self._starts = np.searchsorted(points.link, np.arange(1, N_LINKS + 2)).astype(np.int64)
+        self._centres = np.array([points.local[points.link == k].mean(axis=0) for k in range(1, N_LINKS + 1)])
+        self._radii = np.array([np.linalg.norm(points.local[points.link == k] - self._centres[k - 1], axis=1).max()
+                                for k in range(1, N_LINKS + 1)])
+        self._distance = np.empty((N_LINKS, len(self.shapes)))
+        self._point = np.empty((N_LINKS, len(self.shapes)), dtype=np.int64)
+        self._links = list(range(1, N_LINKS + 1))
+        self._origins = np.zeros((N_LINKS, 3))
+
+    def distances_at(self, q: np.ndarray) -> np.ndarray:
+        """(7, K) [m] the least distance of each link's samples to each obstacle at ``q``, capped at ``reach``."""
+        self._measure(q)
+        return self._distance.copy()
+
+    def _measure(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        states = self.model.link_states(q, self._links, self._origins)
+        obstacle_distances(self._starts, self.points.local, self._centres, self._radii, states.rotation,
+                           states.origin, *self._packed, self.reach, self._distance, self._point)
+        return states.rotation, states.origin, np.ascontiguousarray(states.jacobian[-1, 3:].T)
+
+    def guard(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
+        """``q_dot`` [rad/s] at the measured ``q``, corrected so that no link closes in on an obstacle faster
+        than the damper allows (:func:`obstacle_damped_velocity`); ``q_dot`` itself when none is within reach."""
+        rotation, origin, axes = self._measure(q)
+        if self._distance.min() >= self.reach:
+            return q_dot
+        q_dot = np.array(q_dot, dtype=float)
+        obstacle_damped_velocity(q_dot, self._distance, self._point, self.points.local, rotation, origin, axes,
+                                 *self._packed, self.reach, self.safety_m, self.damper_s)
+        return q_dot
+
+
+class CommandGuard(Protocol):
+    """What corrects a joint velocity command at the measured configuration before it is sent."""
+
+    def guard(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray: ...
+
+
+class Guards:
+    """Several guards of a command applied in turn (each :meth:`guard` sees the one before's output)."""
+
+    def __init__(self, guards: Sequence[CommandGuard]) -> None:
+        self.guards = tuple(guards)
+
+    def guard(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
+        for g in self.guards:
+            q_dot = g.guard(q, q_dot)
+        return q_dot
+
+
+__all__ = ["CommandGuard", "Guards", "ObstacleClearance", "SelfClearance", "damped_velocity", "obstacle_damped_velocity",
+           "obstacle_distances", "pair_distances", "sample_distances"]

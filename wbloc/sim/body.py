@@ -125,10 +125,12 @@ class PandaBody(ClientOwner):
                 return True
         return False
 
-    def collides_at(self, q: np.ndarray) -> bool:
-        """Teleport to ``q`` and say whether two non-adjacent bodies touch (:meth:`self_collision`)."""
+    def collides_at(self, q: np.ndarray, others: Sequence[int] = (), clearance: float = 0.0) -> bool:
+        """Teleport to ``q`` and say whether two non-adjacent bodies touch (:meth:`self_collision`), or the arm
+        comes within ``clearance`` [m] of one of the client's bodies ``others``."""
         self.set_configuration(q)
-        return self.self_collision()
+        return self.self_collision() or any(self.client.getClosestPoints(self.body_id, other, clearance)
+                                            for other in others)
 
     # ------------------------------------------------------ PyBullet's own models
     def link_states_pybullet(self, q: np.ndarray, links: Sequence[int], points: np.ndarray) -> LinkStates:

@@ -383,7 +383,7 @@ def other_collisions(world: World, ball_id: int, check_self: bool = True) -> lis
         other = point.body_b
         if other in (ball_id, world.robot_id):
             continue
-        label = "floor" if other == world.floor_id else world.body_name(other)
+        label = "floor" if other == world.floor_id else world.obstacles.get(other) or world.body_name(other)
         if label not in found:
             found.append(label)
     if check_self and world.panda.self_collision():

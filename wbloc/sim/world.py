@@ -1,4 +1,4 @@
-"""The PyBullet scene of a localization trial: floor, fixed-base Panda, hidden ball.
+"""The PyBullet scene of a localization trial: floor, fixed-base Panda, known obstacles, hidden ball.
 
 One :class:`World` owns one PyBullet client; nothing outside :mod:`wbloc.sim`
 calls PyBullet. Robot time advances only through :meth:`World.step` (physics
@@ -21,6 +21,7 @@ from wbloc.portable import dot, norm
 from wbloc.robots.base import clamp_rates
 from wbloc.robots.motion import MotionGenerator
 from wbloc.robots.panda import Dynamics, Panda
+from wbloc.shapes import Shape
 from wbloc.sim.body import ARM_JOINTS, PandaBody
 from wbloc.sim.client import ClientOwner, c_output_silenced, connect, pybullet
 from wbloc.sim.render import Camera, render_scene
@@ -70,8 +71,8 @@ class Contact(NamedTuple):
 TANGENTIAL_STIFFNESS_RATIO = 2.0 / 3.0
 
 
-class _SoftBall:
-    """A static ball whose contact with the robot is a spring-damper (stiffness [N/m], damping [N s/m])
+class _SoftBody:
+    """A static body (a ball, an object) whose contact with the robot is a spring-damper (stiffness [N/m], damping [N s/m])
     with Coulomb friction (coefficient ``friction``, 0: none): the robot meets it through the forces
     :meth:`World._soft_contacts` applies, not through PyBullet's rigid contacts; ``contacts`` are the
     rows of the last step, ``depths`` its penetration per robot link, ``slips`` the stretch of each
@@ -146,9 +147,11 @@ class World(ClientOwner):
         # inverse dynamics does not model: about 0.1 N m of residual at 1.5 rad/s.
         for index in range(-1, n_links):
             self.client.changeDynamics(self.robot_id, index, linearDamping=0.0, angularDamping=0.0)
+        #: The known obstacles' body ids and names (:meth:`add_obstacle`).
+        self.obstacles: dict[int, str] = {}
         self._observers: list[StepObserver] = []
         self._held: list[tuple[int, list[float]]] = []  # (ball id, upward force [N])
-        self._soft: list[_SoftBall] = []
+        self._soft: list[_SoftBody] = []
         self._steps = 0
         self._ticks = 0
         self._teleports = 0
@@ -275,10 +278,37 @@ class World(ClientOwner):
         if stiffness is not None:
             if dynamic:
                 raise ValueError("a compliant ball is a static one (dynamic balls collide rigidly)")
-            for link in range(-1, len(self.link_names) - 1):  # the robot meets it through _soft_contacts only
-                self.client.setCollisionFilterPair(self.robot_id, body_id, link, -1, 0)
-            self._soft.append(_SoftBall(body_id, float(stiffness), float(damping or 0.0), float(friction)))
+            self.make_compliant(body_id, stiffness, damping or 0.0, friction)
         return body_id
+
+    def make_compliant(self, body_id: int, stiffness: float, damping: float, friction: float = 0.0) -> None:
+        """Make the robot meet static body ``body_id`` through a spring-damper contact of ``stiffness`` [N/m]
+        and ``damping`` [N s/m] with Coulomb ``friction`` (:meth:`_soft_contacts`), not PyBullet's rigid one."""
+        for link in range(-1, len(self.link_names) - 1):  # the robot meets it through _soft_contacts only
+            self.client.setCollisionFilterPair(self.robot_id, body_id, link, -1, 0)
+        self._soft.append(_SoftBody(body_id, float(stiffness), float(damping), float(friction)))
+
+    def add_obstacle(self, shape: Shape) -> int:
+        """Add a known obstacle (:meth:`add_solid`); its body id is kept in :attr:`obstacles` with the shape's
+        name."""
+        body_id = self.add_solid(shape, (0.55, 0.45, 0.35, 1.0))
+        self.obstacles[body_id] = shape.name
+        return body_id
+
+    def add_solid(self, shape: Shape, colour: Sequence[float] = (0.8, 0.9, 0.2, 1.0)) -> int:
+        """Add an immovable (mass-0) body of ``shape``'s solid at its pose; returns its body id."""
+        if shape.kind == "box":
+            geometry = dict(shapeType=pybullet.GEOM_BOX, halfExtents=shape.half_extents.tolist())
+        elif shape.kind == "cylinder":
+            geometry = dict(shapeType=pybullet.GEOM_CYLINDER, radius=shape.size[0], height=shape.size[1])
+        else:
+            geometry = dict(shapeType=pybullet.GEOM_SPHERE, radius=shape.size[0])
+        collision = self.client.createCollisionShape(**geometry)
+        visual = self.client.createVisualShape(**{("length" if k == "height" else k): v for k, v in geometry.items()},
+                                               rgbaColor=list(colour))
+        return self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
+                                           baseVisualShapeIndex=visual, basePosition=list(shape.position),
+                                           baseOrientation=self.client.getQuaternionFromEuler(list(shape.rpy)))
 
     def add_outline(self, lower: Sequence[float], upper: Sequence[float], width: float = 0.003) -> None:
         """Draw the edges of the box [lower, upper] as thin visual-only bars (no collision)."""
@@ -330,7 +360,7 @@ class World(ClientOwner):
         """Whether the robot touches anything after the last physics step: a ball, the floor, itself."""
         return any(c.touching for c in self.contacts(self.robot_id))
 
-    def _soft_contacts(self, ball: _SoftBall) -> None:
+    def _soft_contacts(self, ball: _SoftBody) -> None:
         """The compliant ball's push on the robot for the coming step: at each link's deepest point,
         F = k depth + d d(depth)/dt along the normal (never pulling), and with friction the tangential
         force of :meth:`_stick_slip`, applied at the robot's surface."""
@@ -367,7 +397,7 @@ class World(ClientOwner):
         if ball.friction > 0.0:
             ball.slips = {link: slip for link, slip in ball.slips.items() if link in depths}
 
-    def _stick_slip(self, ball: _SoftBall, link: int, c: Contact, normal_force: float) -> Contact:
+    def _stick_slip(self, ball: _SoftBody, link: int, c: Contact, normal_force: float) -> Contact:
         """Apply the ball's normal force and Coulomb friction on ``link`` at contact ``c``; its row.
 
         Friction is a tangential spring (stiffness TANGENTIAL_STIFFNESS_RATIO x the normal one) stretched

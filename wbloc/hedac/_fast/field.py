@@ -250,6 +250,62 @@ def _add_source(u, p, cov, inv_total, gain, box, p_uniform):
         _add_source_slab(i, p, cov, inv_total, gain, box, p_uniform, u[i])
 
 
+@_jit
+def _gather_faces(u, free_cell, wall_cell, old_free, old_wall):
+    """The values either side of each wall face (a free cell and its wall neighbour), before a substep."""
+    for f in range(free_cell.size):
+        old_free[f] = u[free_cell[f]]
+        old_wall[f] = u[wall_cell[f]]
+
+
+@_jit
+def _insulate_faces(u, coef, free_cell, old_free, old_wall):
+    """Take back, from each free cell next to a wall, what the plain stencil let flow through the face:
+    u_c -= coef (u_wall - u_c), the old values (reference: wbloc.hedac.field.laplacian_walled)."""
+    for f in range(free_cell.size):
+        u[free_cell[f]] -= coef * (old_wall[f] - old_free[f])
+
+
+@_jit
+def _fill_walls(u, walls, wall_slot, free_cell, total, count):
+    """Each wall cell of u (flat indices ``walls``) = the mean of its free face neighbours (0 with none); the
+    faces' wall cells given as slots of ``walls`` (reference: wbloc.hedac.field.fill_walls)."""
+    total[:] = 0.0
+    count[:] = 0
+    for f in range(free_cell.size):
+        total[wall_slot[f]] += u[free_cell[f]]
+        count[wall_slot[f]] += 1
+    for w in range(walls.size):
+        u[walls[w]] = total[w] / count[w] if count[w] else 0.0
+
+
+def wall_faces(walls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The faces between free and wall cells of a 3-D bool array: (free cell, wall cell) flat indices (F,) in
+    the order of the wall cells and of their neighbours (-x, +x, -y, +y, -z, +z), each face's wall cell as a
+    slot of the wall cells' flat indices (W,), and those."""
+    flat_walls = np.flatnonzero(walls)
+    slot = np.full(walls.size, -1, dtype=np.int64)
+    slot[flat_walls] = np.arange(flat_walls.size)
+    index = np.arange(walls.size).reshape(walls.shape)
+    faces = []
+    for axis in range(3):
+        for shift in (-1, 1):
+            n = walls.shape[axis]
+            take = slice(1, n) if shift < 0 else slice(0, n - 1)
+            give = slice(0, n - 1) if shift < 0 else slice(1, n)
+            here = [slice(None)] * 3
+            there = [slice(None)] * 3
+            here[axis], there[axis] = take, give
+            wall_here, free_there = walls[tuple(here)], ~walls[tuple(there)]
+            pick = wall_here & free_there
+            faces.append((index[tuple(here)][pick], index[tuple(there)][pick]))
+    wall_cell = np.concatenate([w for w, _ in faces])
+    free_cell = np.concatenate([f for _, f in faces])
+    order = np.argsort(slot[wall_cell], kind="stable")
+    wall_cell, free_cell = wall_cell[order], free_cell[order]
+    return free_cell.astype(np.int64), wall_cell.astype(np.int64), slot[wall_cell], flat_walls.astype(np.int64)
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _cover_while_diffusing(cov, p, u, lower, cell, pts, eps2, radius, reach, dt, cov_integral, cell_volume, coef,
                            box, p_uniform, work, out):
@@ -285,12 +341,13 @@ class FastField:
     eps: eq. 8's shape parameter; radius [cells]: a bound on a footprint box's half-width;
     reach [cells]: the footprint's cut-off (wbloc.hedac.field.footprint_span); coef = alpha h / dx^2
     and beta_h = beta h per explicit substep of length h, n_sub substeps per tick (explicit
-    solver); explicit False: the DCT solver, which needs the source as an array.
+    solver); explicit False: the DCT solver, which needs the source as an array; walls: the cells of
+    insulated walls inside the grid (bool, the grid's shape; explicit solver only), or None.
     """
 
     def __init__(self, grid: Grid, coverage: np.ndarray, target: np.ndarray, source: np.ndarray, u: np.ndarray, *,
                  eps: float, radius: int, reach: float, coef: float, beta_h: float, n_sub: int,
-                 explicit: bool) -> None:
+                 explicit: bool, walls: np.ndarray | None = None) -> None:
         use_fork_safe_layer()  # before its parallel kernels can start numba's threads
         self.padding = Padding(grid)
         shape3 = self.padding.shape3
@@ -300,6 +357,11 @@ class FastField:
         self.coef, self.beta_h, self.n_sub, self.explicit = coef, beta_h, n_sub, explicit
         self.retarget()
         self._work: dict[int, np.ndarray] = {}  # the in-place heat step's slabs, per number of chunks
+        #: The faces between free and wall cells (wall_faces), None without walls.
+        self.faces = None if walls is None else wall_faces(walls.reshape(shape3))
+        if self.faces is not None:
+            self._face_values = np.empty((2, self.faces[0].size))
+            self._wall_sums = (np.empty(self.faces[3].size), np.empty(self.faces[3].size, dtype=np.int64))
 
     def retarget(self) -> None:
         """Read the target anew (its support box and whether it is uniform) after it changed."""
@@ -327,6 +389,10 @@ class FastField:
         if work is None:
             work = self._work[chunks] = np.zeros((chunks, 4) + cov.shape[1:])
         footprint = (2.0 * reach + 1.0) ** (3 if cov.shape[2] > 1 else 2)  # cells an agent covers, about
+        faces = self.faces
+        if faces is not None:
+            flat = u.reshape(-1)
+            _gather_faces(flat, faces[0], faces[1], *self._face_values)
         if self.explicit and self.n_sub == 1 and chunks > 1 and \
                 points3.shape[0] * footprint >= SIDE_BY_SIDE * cov.size:
             out = np.empty(2)
@@ -336,6 +402,7 @@ class FastField:
             scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
             _add_source(u, p, cov, 1.0 / cov_integral if cov_integral > 0 else 0.0, self.beta_h * scale, box,
                         p_uniform)
+            self._insulate(1)
             return cov_integral, integral_sq
         cov_integral += add_footprints(cov, lower, cell, points3, eps2, radius, reach, dt, chunks) * self.cell_volume
         inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
@@ -343,10 +410,26 @@ class FastField:
         integral_sq = source_sum(p, cov, inv_total, box, p_uniform) * self.cell_volume
         if self.explicit:
             scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-            _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, self.n_sub, box, p_uniform, work)
+            if faces is None:
+                _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, self.n_sub, box, p_uniform, work)
+            for substep in range(self.n_sub if faces is not None else 0):  # the faces' values of every substep
+                if substep:
+                    _gather_faces(u.reshape(-1), faces[0], faces[1], *self._face_values)
+                _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, 1, box, p_uniform, work)
+                self._insulate(substep + 1 == self.n_sub)
         else:
             _source(p, cov, inv_total, s)
         return cov_integral, integral_sq
+
+    def _insulate(self, last: bool) -> None:
+        """After a plain substep: no heat through the walls' faces; after the last, the walls' ghost values."""
+        if self.faces is None:
+            return
+        free_cell, _, slot, walls = self.faces
+        flat = self.u.reshape(-1)
+        _insulate_faces(flat, self.coef, free_cell, *self._face_values)
+        if last:
+            _fill_walls(flat, walls, slot, free_cell, *self._wall_sums)
 
     def fill_source(self, cov_integral: float) -> None:
         """The source array = max(e, 0)^2 of the current coverage (unnormalised), for inspection."""

@@ -1,0 +1,129 @@
+"""Model files of a scene's known objects: the collision shapes of a URDF, read without running anything.
+
+A model is a ``<robot>`` whose links hold ``<collision>`` elements of box, cylinder or sphere geometry and
+are joined by ``fixed`` joints (a table, a shelf). :func:`urdf_shapes` reads them as
+:class:`~wbloc.shapes.Shape` rows in the model's root frame. A document type declaration is refused
+(entities are how an XML file grows without bound); the file is bounded in size like every file a user names.
+The bundled models are in :data:`MODEL_DIR`.
+"""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
+
+import numpy as np
+
+from wbloc.files import read_user_file
+from wbloc.shapes import Shape, matrix_rpy, rpy_matrix
+from wbloc.portable import matmul
+
+#: The bundled models (the ball, the table, the shelf): ``urdf/`` at the repository's top, in the package.
+MODEL_DIR = Path(__file__).resolve().parent / "urdf"
+#: Size of a model file [bytes], and the most shapes one may hold.
+MAX_MODEL_BYTES = 1_000_000
+MAX_SHAPES = 200
+
+
+def _floats(text: str | None, n: int, what: str, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
+    if text is None:
+        if default is None:
+            raise ValueError(f"{what} is missing")
+        return default
+    try:
+        values = tuple(float(v) for v in text.split())
+    except ValueError:
+        raise ValueError(f"{what} must be {n} numbers, got {text[:40]!r}") from None
+    if len(values) != n or not all(np.isfinite(values)):
+        raise ValueError(f"{what} must be {n} finite numbers, got {text[:40]!r}")
+    return values
+
+
+def _origin(element: ElementTree.Element | None, what: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    if element is None:
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    return (_floats(element.get("xyz"), 3, f"{what} origin xyz", (0.0, 0.0, 0.0)),
+            _floats(element.get("rpy"), 3, f"{what} origin rpy", (0.0, 0.0, 0.0)))
+
+
+def _geometry(collision: ElementTree.Element, where: str) -> tuple[str, tuple[float, ...]]:
+    geometry = collision.find("geometry")
+    if geometry is None or len(geometry) != 1:
+        raise ValueError(f"{where}: a collision needs one geometry")
+    g = geometry[0]
+    if g.tag == "box":
+        return "box", _floats(g.get("size"), 3, f"{where} box size")
+    if g.tag == "cylinder":
+        return "cylinder", (_floats(g.get("radius"), 1, f"{where} cylinder radius")[0],
+                            _floats(g.get("length"), 1, f"{where} cylinder length")[0])
+    if g.tag == "sphere":
+        return "sphere", _floats(g.get("radius"), 1, f"{where} sphere radius")
+    raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder or sphere)")
+
+
+def _link_poses(root: ElementTree.Element, links: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each link's (rotation, position) in the root link's frame, through the fixed joints."""
+    parent: dict[str, tuple[str, tuple[float, ...], tuple[float, ...]]] = {}
+    for joint in root.findall("joint"):
+        name = joint.get("name", "?")
+        if joint.get("type") != "fixed":
+            raise ValueError(f"joint {name!r}: only fixed joints (a known object does not move)")
+        p, c = joint.find("parent"), joint.find("child")
+        if p is None or c is None or p.get("link") not in links or c.get("link") not in links:
+            raise ValueError(f"joint {name!r}: parent and child must name links of the model")
+        if c.get("link") in parent:
+            raise ValueError(f"joint {name!r}: link {c.get('link')!r} has two parents")
+        parent[c.get("link")] = (p.get("link"), *_origin(joint.find("origin"), f"joint {name!r}"))
+    roots = [name for name in links if name not in parent]
+    if len(roots) != 1:
+        raise ValueError(f"the links must form one tree, found {len(roots)} roots")
+    poses = {roots[0]: (np.eye(3), np.zeros(3))}
+
+    def pose(name: str, depth: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        if name not in poses:
+            if depth > len(links):
+                raise ValueError("the joints form a cycle")
+            up, xyz, rpy = parent[name]
+            r_up, p_up = pose(up, depth + 1)
+            poses[name] = (matmul(r_up, rpy_matrix(rpy)), matmul(r_up, np.asarray(xyz)) + p_up)
+        return poses[name]
+
+    for name in links:
+        pose(name)
+    return poses
+
+
+def urdf_shapes(path: str | Path) -> tuple[Shape, ...]:
+    """The collision shapes of the URDF at ``path`` in its root link's frame; a ValueError (one line)
+    says what in the file is not a known object."""
+    text = read_user_file(path, MAX_MODEL_BYTES).decode("utf-8", errors="replace")
+    if re.search(r"<!(DOCTYPE|ENTITY)", text, re.IGNORECASE):
+        raise ValueError("a document type declaration is not allowed in a model file")
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as exc:
+        raise ValueError(f"not well-formed XML ({exc})") from None
+    if root.tag != "robot":
+        raise ValueError(f"the root element must be <robot>, got <{root.tag}>")
+    links = [link.get("name", f"link{i}") for i, link in enumerate(root.findall("link"))]
+    poses = _link_poses(root, links)
+    shapes: list[Shape] = []
+    for link, name in zip(root.findall("link"), links):
+        r_link, p_link = poses[name]
+        for k, collision in enumerate(link.findall("collision")):
+            where = f"link {name!r} collision {k}"
+            kind, size = _geometry(collision, where)
+            xyz, rpy = _origin(collision.find("origin"), where)
+            position = matmul(r_link, np.asarray(xyz)) + p_link
+            rotation = matmul(r_link, rpy_matrix(rpy))
+            shapes.append(Shape(kind, size, tuple(float(v) for v in position), matrix_rpy(rotation),
+                                f"{root.get('name', 'model')}/{name}/{k}"))
+            if len(shapes) > MAX_SHAPES:
+                raise ValueError(f"more than {MAX_SHAPES} collision shapes")
+    if not shapes:
+        raise ValueError("the model has no collision shape")
+    return tuple(shapes)
+
+
+__all__ = ["MODEL_DIR", "urdf_shapes"]
