@@ -126,3 +126,9 @@ def save_into(path: Path, save: Callable[..., Any], *args: Any, **kwargs: Any) -
     """``save(file, *args, **kwargs)`` (numpy.save, numpy.savez) into ``path`` exactly, whatever its suffix."""
     with path.open("wb") as f:
         save(f, *args, **kwargs)
+
+
+def same_record(now: dict, stored: dict) -> bool:
+    """A record (``to_dict()`` through JSON) as an earlier wbloc stored it: every stored field the same, and
+    the fields added since unset."""
+    return {k: now.get(k) for k in stored} == stored and all(now[k] is None for k in now.keys() - stored.keys())

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from conftest import same_record
 from wbloc import Panda, load_scenario, run_trial
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.experiments.localization import PROBE_LEVEL, PROBE_PAST_M, SPREAD_PROBES, BeliefTracker
@@ -264,7 +265,7 @@ def test_the_earlier_normal_touch_error_reproduces_its_records() -> None:
                                   point_offset_m=0.0, probe_rule="spread", min_effective=0))
     for line in (Path(__file__).parent / "data" / "belief_normal_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
-        assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored
+        assert same_record(json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())), stored)
 
 
 @pytest.mark.parametrize("dof", [None, 1.4, 5.0])

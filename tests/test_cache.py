@@ -98,3 +98,42 @@ def test_the_robots_distance_grids_from_the_cache_are_the_computed_ones(tmp_path
     for a, b in zip(loaded, computed):
         assert (a.tobytes() == b.tobytes()) if isinstance(a, np.ndarray) else (a == b and type(a) is type(b))
     assert all(np.array_equal(a, b) for a, b in zip(stored[:4], loaded[:4]))
+
+
+_KERNEL = '''import numba
+
+
+@numba.njit(cache=True)
+def kernel(x):
+    return x * {factor}
+'''
+_CALL = "import sys; sys.path.insert(0, sys.argv[1]); import kernelmod; kernelmod.kernel(2.0); " \
+        "s = kernelmod.kernel.stats; print(kernelmod.kernel(3.0), sum(s.cache_hits.values()), sum(s.cache_misses.values()))"
+
+
+def test_compiled_kernels_survive_a_reinstall_that_keeps_their_source(tmp_path: Path) -> None:
+    """numba (>= 0.68, pyproject's floor) keys its disk cache by a source file's content, not its modification
+    time: a file written again with the same bytes (what ``pip install`` of the same wheel does) loads the
+    compiled code; other bytes compile again."""
+    import os
+    import subprocess
+    import sys
+
+    source = tmp_path / "kernelmod.py"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def run() -> list[str]:
+        return subprocess.run([sys.executable, "-c", _CALL, str(tmp_path)], capture_output=True, text=True,
+                              check=True, env=env).stdout.split()
+
+    source.write_text(_KERNEL.format(factor=3))
+    assert run()[0] == "9.0"  # compiled and cached
+    source.write_text(_KERNEL.format(factor=3))  # reinstalled: a new modification time, the same bytes
+    stat = source.stat()
+    os.utime(source, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    value, hits, misses = run()
+    assert value == "9.0" and int(hits) > 0 and int(misses) == 0
+    source.write_text(_KERNEL.format(factor=4))
+    os.utime(source, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # same time and size, other bytes
+    value, hits, misses = run()
+    assert value == "12.0" and int(misses) > 0

@@ -123,6 +123,7 @@ def test_duplicate_link_in_a_variant_is_refused(small_scenario, capsys) -> None:
     text = path.read_text().replace("active_links = [3]", "active_links = [3, 3]")
     path.write_text(text)
     fails_with(capsys, ["check", str(path)], "variants[2]", "twice")
+    fails_with(capsys, ["bench", "--startup", "--realtime", "1"], "--startup", "--realtime")
 
 
 def test_explicit_heat_step_that_would_not_finish_is_refused(small_scenario, capsys) -> None:
@@ -177,8 +178,8 @@ def _wbloc(*argv: str, cwd) -> subprocess.CompletedProcess:
 
 
 def test_every_command_succeeds_end_to_end(small_scenario, tmp_path) -> None:
-    """``--version``, ``check`` (the built-in scenario by default), ``run``, ``plot``, ``sweep`` and ``bench`` in
-    their own processes: exit 0, and what they print names what they wrote."""
+    """``--version``, ``check`` (the built-in scenario by default), ``run``, ``plot``, ``sweep`` and ``bench``
+    (``--startup`` too) in their own processes: exit 0, and what they print names what they wrote."""
     from wbloc import __version__
 
     assert _wbloc("--version", cwd=tmp_path).stdout.strip() == f"wbloc {__version__}"
@@ -198,6 +199,9 @@ def test_every_command_succeeds_end_to_end(small_scenario, tmp_path) -> None:
     done = _wbloc("bench", "--repeats", "1", "--steps", "5", "--threads", "2", cwd=tmp_path)
     assert "fast and reference q_dot agree" in done.stdout
     assert "x (1 thread, as the reference), " in done.stdout and "x (2 threads)" in done.stdout
+    done = _wbloc("bench", "--startup", "--repeats", "1", cwd=tmp_path)
+    assert "start-up to the first trial (trial 0 of links5-7" in done.stdout
+    assert "to the first trial" in done.stdout.splitlines()[-2] and "(goal: at most 5 s: " in done.stdout
 
 
 def test_workers_default_to_the_cores_the_process_may_use() -> None:
@@ -260,9 +264,10 @@ def test_a_bad_setting_exits_2_naming_it_and_writes_nothing(setting, needles, ca
 
 
 def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monkeypatch) -> None:
-    """Without numba's cache the kernels are not cached (a fresh install); with it they are; a command run
-    without them says, in one line on stderr, that it compiles."""
+    """Without numba's cache the kernels are not cached (a fresh install), nor with the cache of other source;
+    with it they are; a command run without them says, in one line on stderr, that it compiles."""
     import wbloc.hedac
+    from wbloc.hedac._fast import field
 
     probe = "from wbloc.hedac import kernels_cached; print(kernels_cached())"
     fresh = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
@@ -271,6 +276,9 @@ def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monke
     assert main(["check", "--set", "world.budget_s=1"]) == 0  # compiles (and caches) the kernels, or loads them
     capsys.readouterr()
     assert wbloc.hedac.kernels_cached()
+    monkeypatch.setattr(field._diffuse._cache._cache_file, "_source_stamp", b"another file's")
+    assert not wbloc.hedac.kernels_cached()  # the index is stale: its kernels would compile again
+    monkeypatch.undo()
     assert main(["check", "--set", "world.budget_s=1"]) == 0
     assert "compiling" not in capsys.readouterr().err
     monkeypatch.setattr(wbloc.hedac, "kernels_cached", lambda: False)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from conftest import same_record
 from wbloc import Panda, load_scenario, run_trial
 from wbloc.errors import ScenarioError
 from wbloc.experiments import SCENARIO_DIR, builders
@@ -193,7 +194,7 @@ def test_the_isolation_belief_reproduces_its_records() -> None:
                                   min_effective=0))
     for line in (Path(__file__).parent / "data" / "belief_isolation_t_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
-        assert json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())) == stored
+        assert same_record(json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())), stored)
 
 
 def test_the_information_rule_measures_along_the_widest_axis() -> None:

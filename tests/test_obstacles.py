@@ -255,3 +255,12 @@ def test_a_missing_model_file_is_refused_naming_its_obstacle(tmp_path, capsys) -
     assert main(["check", str(path)]) == 2
     err = capsys.readouterr().err
     assert "obstacles[0].urdf" in err and err.count("\n") == 1
+
+
+def test_a_run_among_clutter_draws_the_scene_from_above_and_from_the_side(tmp_path) -> None:
+    out = tmp_path / "shelf"
+    assert main(["run", str(SCENARIO_DIR / "shelf.toml"), "--trials", "2", "--variant", "ee", "--set",
+                 "world.budget_s=2", "--workers", "1", "--out", str(out), "--quiet"]) == 0
+    assert (out / "scene.png").stat().st_size > 10_000
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and all('"object_rpy": [0.0, 0.0, ' in line for line in lines)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import same_record
 from wbloc.experiments import SCENARIO_DIR
 from wbloc.experiments.scenario import load_scenario
 from wbloc.experiments.trial import run_trial
@@ -71,7 +72,7 @@ def _rerun(run: str, variant: str) -> None:
     table = json.loads((RESULTS / run / "run.json").read_text())["scenario"]
     scenario = load_scenario(table, base_dir=SCENARIO_DIR)
     record = run_trial(scenario, variant, 0)
-    assert json.loads(json.dumps(record.to_dict())) == stored
+    assert same_record(json.loads(json.dumps(record.to_dict())), stored)
 
 
 @pytest.mark.parametrize(("run", "variant"), QUICK)

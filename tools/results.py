@@ -262,7 +262,7 @@ def localization_table(results: Path, name: str = "localization", variants: list
     budget = s["budget_s"]
     rows = ["| variant | found | time to touch, KM median [95 %] | of found | link right | contact point "
             "mm (p90) | centre mm (p90) | delay ms | force N (peak, p95) | stop mm | false alarms (per h, <= 95 %) "
-            "| floor or self | misclassified |", "|" + "---|" * 13]
+            "| environment | misclassified |", "|" + "---|" * 13]
     for v, e in s["variants"].items():
         if variants and v not in variants:
             continue

@@ -5,7 +5,8 @@ agent, coverage, source, heat step, value and gradient at the agents, weights,
 wrenches, Jacobians, the consensus and q += q_dot dt. The SMC baseline's step
 covers the same field and replaces the field's forces by its cosine-basis
 feedback. Rates are medians over repeats, all measured in one run so that they
-compare.
+compare. ``--realtime``: a localization trial's real-time factor and its parts;
+``--startup``: the seconds a fresh process takes to its first trial.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import json
 import math
 import resource
 import statistics
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from typing import Callable
@@ -23,7 +26,7 @@ import numpy as np
 
 from wbloc.experiments.builders import (collision_checker, initial_configuration, make_policy, make_robot,
                                        obstacle_clearance)
-from wbloc.experiments.scenario import SCENARIO_DIR, Scenario, load_scenario
+from wbloc.experiments.scenario import DEFAULT_SCENARIO, SCENARIO_DIR, Scenario, load_scenario, read_scenario
 from wbloc.experiments.seeds import start_rng, trial_seed
 from wbloc.hedac import Explorer, Grid, set_threads
 from wbloc.hedac import field as field_module
@@ -376,7 +379,79 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
             "belief_single_thread": {k: median[BELIEF_VARIANT][k] for k in keys}}
 
 
+#: Seconds a process with the compiled kernels cached may take to its first trial.
+STARTUP_GOAL_S = 5.0
+#: The variant whose first trial :func:`first_trial` reaches.
+STARTUP_VARIANT = "links5-7"
+#: The phases of :func:`first_trial`, in order.
+STARTUP_PHASES = ("imports_s", "rehearsal_s", "scene_s")
+
+
+def first_trial(spawned: float) -> dict[str, float]:
+    """What ``wbloc run`` of the default scenario does up to its first trial, in a process started at
+    ``spawned`` (``time.time()``): seconds of the imports (the interpreter's start included), of the
+    scenario read and rehearsed (:func:`~wbloc.experiments.trial.rehearse`, one numba thread), and of
+    trial 0 of :data:`STARTUP_VARIANT`'s scene with its first control tick, on one numba thread as a worker
+    runs it."""
+    from wbloc.experiments.localization import LocalizationTrial
+    from wbloc.experiments.trial import rehearse
+
+    imported = time.time()
+    scenario = read_scenario(DEFAULT_SCENARIO).scenario
+    rehearse(scenario)
+    rehearsed = time.time()
+    set_threads(1)
+    with LocalizationTrial(scenario, STARTUP_VARIANT, 0) as trial:
+        tick = trial.policy.tick(trial.search.q)
+        trial.search.advance(tick.q_dot, tick.ergodicity)
+        reached = time.time()
+    return dict(zip(STARTUP_PHASES, (imported - spawned, rehearsed - imported, reached - rehearsed)))
+
+
+def _fresh_first_trial() -> dict[str, float]:
+    """:func:`first_trial` in a new Python process (its output on stderr passed through)."""
+    code = "import json, sys; from wbloc.bench import first_trial; print(json.dumps(first_trial(float(sys.argv[1]))))"
+    done = subprocess.run([sys.executable, "-c", code, repr(time.time())], stdout=subprocess.PIPE, text=True,
+                          check=True, timeout=900)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def startup(repeats: int) -> dict:
+    """Medians of :func:`first_trial` over ``repeats`` fresh processes with the kernels cached: one process
+    before them fills numba's cache if need be (its total is ``first_process_s``, ``cached`` whether the
+    kernels were cached before it)."""
+    from wbloc.hedac import kernels_cached
+
+    cached = kernels_cached()
+    first = sum(_fresh_first_trial().values())
+    runs = [_fresh_first_trial() for _ in range(repeats)]
+    phases = {k: round(statistics.median(r[k] for r in runs), 2) for k in STARTUP_PHASES}
+    total = statistics.median(sum(r.values()) for r in runs)
+    return {**phases, "total_s": round(total, 2), "goal_s": STARTUP_GOAL_S, "met": total <= STARTUP_GOAL_S,
+            "repeats": repeats, "cached": cached, "first_process_s": round(first, 2), "variant": STARTUP_VARIANT,
+            "variants_rehearsed": len(read_scenario(DEFAULT_SCENARIO).scenario.variants)}
+
+
+def _print_startup(r: dict) -> None:
+    print(f"start-up to the first trial (trial 0 of {r['variant']} after the default scenario's rehearsal of "
+          f"{r['variants_rehearsed']} variants), median of {r['repeats']} fresh processes, kernels cached:")
+    for key, label in zip(STARTUP_PHASES, ("imports (the interpreter's start too)", "scenario and rehearsal",
+                                           "the first trial's scene and tick")):
+        print(f"  {label:<40}{r[key]:>7.2f} s")
+    verdict = "met" if r["met"] else "MISSED"
+    print(f"  {'to the first trial':<40}{r['total_s']:>7.2f} s  (goal: at most {r['goal_s']:g} s: {verdict})")
+    before = "compiled the kernels" if not r["cached"] else "the kernels already cached"
+    print(f"  the process before them: {r['first_process_s']:.2f} s ({before})")
+
+
 def main(args: argparse.Namespace) -> int:
+    if args.startup:
+        r = startup(args.repeats)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            _print_startup(r)
+        return 0
     if args.realtime:
         r = realtime(args.realtime, args.repeats, args.threads)
         if args.json:

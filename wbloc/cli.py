@@ -537,9 +537,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=5, help="timed repeats, the median reported (default 5)")
     bench.add_argument("--steps", type=int, default=300, help="control steps per repeat (default 300)")
     bench.add_argument("--threads", type=int, default=2, help="numba threads of the second column (default 2)")
-    bench.add_argument("--realtime", type=float, metavar="SECONDS",
-                       help="instead: the real-time factor of a localization run of SECONDS robot time "
-                            "(--repeats runs per thread count)")
+    instead = bench.add_mutually_exclusive_group()
+    instead.add_argument("--realtime", type=float, metavar="SECONDS",
+                         help="instead: the real-time factor of a localization run of SECONDS robot time "
+                              "(--repeats runs per thread count)")
+    instead.add_argument("--startup", action="store_true",
+                         help="instead: the seconds a fresh process takes to its first trial (imports, the "
+                              "default scenario's rehearsal, trial 0's scene), kernels cached (--repeats "
+                              "processes, after one that fills the cache if need be)")
     bench.set_defaults(func=cmd_bench)
     return p
 

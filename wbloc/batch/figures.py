@@ -23,6 +23,7 @@ from wbloc.experiments import builders
 from wbloc.experiments.records import Record
 from wbloc.experiments.scenario import Scenario
 from wbloc.robots.panda import N_LINKS, Panda
+from wbloc.shapes import Shape
 
 #: The look of every figure (applied while it is drawn and saved).
 STYLE = {"figure.dpi": 150, "savefig.bbox": "tight", "font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
@@ -324,6 +325,61 @@ def contact_points(records: list[Record], panda: Panda) -> Figure:
                     label="true contact"),
              Line2D([], [], ls="", marker="x", color="tab:red", label="estimated"),
              Line2D([], [], ls="", marker=".", color="0.8", label="the link's mesh")]
+    fig.legend(handles=marks, loc="outside lower center", ncol=3, frameon=False, fontsize=7)
+    return fig
+
+
+def _outline(shape: Shape, u: int, v: int) -> np.ndarray:
+    """The outline (K, 2) of a solid seen along the axis other than u and v: its hull's projection."""
+    from scipy.spatial import ConvexHull
+
+    half = shape.half_extents
+    if shape.kind == "box":
+        local = np.array(np.meshgrid(*[(-h, h) for h in half], indexing="ij")).reshape(3, -1).T
+    else:
+        turn = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+        ring = np.stack([np.cos(turn), np.sin(turn), np.zeros_like(turn)], axis=1) * half[0]
+        local = np.concatenate([ring + [0, 0, -half[2]], ring + [0, 0, half[2]]]) if shape.kind == "cylinder" \
+            else np.concatenate([ring, ring[:, [0, 2, 1]], ring[:, [2, 0, 1]]])
+    points = (local @ shape.rotation.T + np.array(shape.position))[:, [u, v]]
+    return points[ConvexHull(points).vertices]
+
+
+@_styled
+def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
+    """The scene from above and from the side: the known obstacles, the target box, the hidden object's
+    centre in each trial (o) and the robot's first touch on it (x: on the object by the simulator, grey: not)."""
+    from matplotlib.patches import Polygon, Rectangle
+
+    obstacles = scenario.obstacle_shapes()
+    box = scenario.target_box()
+    fig = Figure(figsize=(8.6, 4.0), layout="constrained")
+    axes = fig.subplots(1, 2)
+    centres = np.array([r.ball_position for r in records if hasattr(r, "ball_position")]).reshape(-1, 3)
+    touched = [r for r in records if getattr(r, "contact_point", None) is not None]
+    for ax, (u, v), title in zip(axes, ((0, 1), (0, 2)), ("from above", "from the side (looking along +y)")):
+        for shape in obstacles:
+            ax.add_patch(Polygon(_outline(shape, u, v), closed=True, facecolor=(0.55, 0.45, 0.35, 0.35),
+                                 edgecolor=(0.45, 0.35, 0.25), lw=0.8))
+        ax.add_patch(Rectangle((box.lower[u], box.lower[v]), box.upper[u] - box.lower[u],
+                               box.upper[v] - box.lower[v], fill=False, edgecolor="tab:red", lw=0.8, ls="--"))
+        ax.scatter(centres[:, u], centres[:, v], s=10, facecolors="none", edgecolors="tab:blue", lw=0.6)
+        for r in touched:
+            on = r.true_body is not None
+            ax.scatter(r.contact_point[u], r.contact_point[v], s=12, marker="x",
+                       color="tab:green" if on else "0.5", lw=0.8)
+        ax.scatter([scenario.robot.base[u]], [scenario.robot.base[v]], s=40, marker="s", color="0.2")
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.set_title(title)
+        ax.set_xlabel(f"{'xyz'[u]} [m]")
+        ax.set_ylabel(f"{'xyz'[v]} [m]")
+    marks = [Line2D([], [], ls="", marker="o", markerfacecolor="none", markeredgecolor="tab:blue",
+                    label="the hidden object's centre (per trial)"),
+             Line2D([], [], ls="", marker="x", color="tab:green", label="first touch, on the object"),
+             Line2D([], [], ls="", marker="x", color="0.5", label="first touch, not on it"),
+             Line2D([], [], ls="--", color="tab:red", label="target box"),
+             Line2D([], [], ls="", marker="s", color="0.2", label="the robot's base")]
     fig.legend(handles=marks, loc="outside lower center", ncol=3, frameon=False, fontsize=7)
     return fig
 

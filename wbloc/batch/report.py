@@ -31,6 +31,8 @@ def make_figures(scenario: Scenario, records: list[Record], s: dict,
         if any(getattr(r, "q_detection", None) is not None for r in records):
             out["contact_points"] = figures.contact_points(
                 records, Panda(scenario.robot.base, dynamics=scenario.robot.dynamics))
+        if scenario.obstacles or scenario.object is not None:
+            out["scene"] = figures.scene_views(scenario, records)
         if any(f"predicted/{n}" in curves for n in names):
             out["predicted_touch"] = figures.predicted_touch(curves, s, names, scenario.run.dt)
         believed = [n for n in names if f"belief_cells/{n}" in curves and scenario.variant(n).target == "belief"]

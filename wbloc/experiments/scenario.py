@@ -220,6 +220,10 @@ class BallConfig(Config):
     friction: float = bounded(0.0, ge=0, le=10)
 
 
+#: No target within this distance [m] of a known obstacle: the robot keeps 2 cm from them
+#: (sensing.clearance.OBSTACLE_SAFETY_M), so its agents cannot cover a layer that thick, whose heat pulled its
+#: links against the table and held them there (4 of 50 table.toml trials of links5-7 stalled so for 100 s).
+OBSTACLE_TARGET_CLEARANCE_M = 0.03
 #: What an obstacle's ``size`` holds, per shape.
 SHAPE_SIZES = {"box": "[x, y, z] (its extents)", "cylinder": "[radius, length]", "sphere": "[radius]"}
 
@@ -886,10 +890,14 @@ class Scenario(Config):
         """Whether each cell of the grid is taken by a known obstacle (bool, the grid's shape): its centre
         within half a cell of one, so that a board thinner than a cell still walls off every row of cells
         across it; None without obstacles."""
+        return self._near_obstacles(self.grid.cell / 2)
+
+    def _near_obstacles(self, within: float) -> np.ndarray | None:
+        """Whether each cell's centre lies within ``within`` [m] of a known obstacle; None without obstacles."""
         if not self.obstacles:
             return None
         grid = self.grid.grid()
-        return (scene_distance(self.obstacle_shapes(), grid.centres()) < grid.cell / 2).reshape(grid.shape)
+        return (scene_distance(self.obstacle_shapes(), grid.centres()) < within).reshape(grid.shape)
 
     def variant(self, name: str) -> Variant:
         for v in self.variants:
@@ -958,14 +966,15 @@ class Scenario(Config):
             self.belief.track or variant.target == "belief")
 
     def target_density(self) -> np.ndarray:
-        """p on the grid, normalised (loads files relative to ``base_dir``); zero in the cells of known
-        obstacles (:meth:`wall_cells`)."""
+        """p on the grid, normalised (loads files relative to ``base_dir``); zero within
+        OBSTACLE_TARGET_CLEARANCE_M of a known obstacle (its walls, and the layer the robot's margin keeps
+        its agents out of)."""
         grid, t = self.grid.grid(), self.target
         name = {"image": t.image, "npy": t.array}.get(t.kind)
-        walls = self.wall_cells()
-        if walls is not None:
+        kept_off = self._near_obstacles(OBSTACLE_TARGET_CLEARANCE_M)
+        if kept_off is not None:
             try:
-                return targets.normalized(grid, self._target_density(grid, t, name) * ~walls)
+                return targets.normalized(grid, self._target_density(grid, t, name) * ~kept_off)
             except ValueError:
                 raise ScenarioError("the known obstacles fill the whole target", "obstacles") from None
         return self._target_density(grid, t, name)

@@ -10,8 +10,6 @@ the footprint or the gradient. Results do not depend on the number of threads.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numba
 import numpy as np
 
@@ -437,9 +435,10 @@ class FastField:
 
 
 def kernels_cached() -> bool:
-    """Whether the heat field's compiled kernels are in numba's disk cache; if not, the first field step of
-    the process compiles them (and the rest of the trial's kernels), tens of seconds."""
+    """Whether the heat field's compiled kernels are in numba's disk cache, for this source and this numba; if
+    not, the first field step of the process compiles them (and the rest of the trial's kernels), tens of
+    seconds."""
     try:
-        return Path(_diffuse._cache._cache_file._index_path).is_file()  # every thread count's explicit step
+        return bool(_diffuse._cache._cache_file._load_index())  # every thread count's explicit step; {}: stale
     except AttributeError:  # another numba's internals: nothing to say
         return True
