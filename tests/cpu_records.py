@@ -12,11 +12,13 @@ from wbloc.experiments import SCENARIO_DIR
 
 
 def records() -> list[dict[str, Any]]:
-    """Planar (an image and a Gaussian mixture target) and cube coverage (60 ticks), the default scenario's localization trials (a belief's for 10 s)."""
+    """Planar (an image and a Gaussian mixture target) and cube coverage (60 ticks), the default scenario's
+    localization trials (a belief's for 10 s), and one among the table's clutter."""
     out = []
     for name, variants, trials in [("planar_x", ("active",), (0,)), ("planar_gmm", ("single",), (0,)),
                                    ("cube_kinematic", ("links5-7", "ee"), (0,)),
-                                   ("localization", ("links5-7", "ee", "links5-7-belief"), (0, 1))]:
+                                   ("localization", ("links5-7", "ee", "links5-7-belief"), (0, 1)),
+                                   ("table", ("links5-7",), (0,))]:
         s = load_scenario(SCENARIO_DIR / f"{name}.toml")
         if s.kind == "localization":
             s = replace(s, world=replace(s.world, budget_s=10.0))
