@@ -16,6 +16,7 @@ from wbloc.cli import main
 from wbloc.errors import ScenarioError
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.experiments.localization import START_CLEARANCE, SUPPORT_GAP_M, LocalizationTrial, explore
+from wbloc.hedac import set_threads
 from wbloc.hedac.field import HeatField
 from wbloc.hedac.grid import Grid
 from wbloc.models import MODEL_DIR, urdf_shapes
@@ -69,13 +70,35 @@ def test_the_bundled_table_is_read_in_its_frame_and_moved() -> None:
     ('<robot><link name="a"><collision><geometry><mesh filename="x.stl"/></geometry></collision></link></robot>',
      "mesh geometry is not supported"),
     ('<robot><link name="a"><collision><geometry><box size="1 2"/></geometry></collision></link></robot>',
-     "box size must be 3 finite numbers"),
-    ("<robot><link", "not well-formed XML")])
+     "box size must be 3 numbers"),
+    ("<robot><link", "not well-formed XML"),
+    ('<robot><link name="a"><collision><geometry><sphere radius="0"/></geometry></collision></link></robot>',
+     "link 'a' collision 0: a sphere needs size"),
+    ('<robot><link name="a"><collision><geometry><box size="1 1 1e308"/></geometry></collision></link></robot>',
+     "within"),
+    ('<robot><link name="a"/><link name="a"/></robot>', "link 'a' is named twice"),
+    ("<robot/>", "no link"),
+    ("<robot>" + "".join(f'<link name="l{i}"/>' for i in range(3000))
+     + "".join(f'<joint name="j{i}" type="fixed"><parent link="l{i + 1}"/><child link="l{i}"/></joint>'
+               for i in range(2999)) + "</robot>", "no collision shape")])
 def test_a_hostile_model_file_is_refused_in_one_line(tmp_path, text: str, says: str) -> None:
     path = tmp_path / "m.urdf"
     path.write_text(text)
     with pytest.raises(ValueError, match=says):
         urdf_shapes(path)
+
+
+def test_a_model_path_that_is_a_directory_is_refused(tmp_path) -> None:
+    with pytest.raises(ValueError):
+        urdf_shapes(tmp_path)
+
+
+def test_cylinder_and_sphere_distances_off_their_axes() -> None:
+    lying = Shape("cylinder", (0.1, 0.4), (0.0, 0.0, 1.0), (np.pi / 2, 0.0, 0.0))  # its axis along the world's y
+    got = signed_distance(lying, [[0.0, 0.0, 1.0], [0.0, 0.3, 1.0], [0.3, 0.0, 1.0], [0.3, 0.6, 1.0]])
+    np.testing.assert_allclose(got, [-0.1, 0.1, 0.2, np.hypot(0.2, 0.4)], atol=1e-12)
+    ball = Shape("sphere", (0.2,), (1.0, 1.0, 1.0))
+    np.testing.assert_allclose(signed_distance(ball, [[1.0, 1.0, 1.0], [1.0, 1.5, 1.0]]), [-0.2, 0.3], atol=1e-12)
 
 
 def _board(grid: Grid, gap: bool) -> np.ndarray:
@@ -109,22 +132,30 @@ def test_heat_does_not_cross_a_board_but_goes_round_it(backend: str) -> None:
     assert holed.u[12, 15].mean() < 0.5 * open_.u[12, 15].mean()
 
 
-def test_the_walled_heat_step_conserves_heat_and_the_kernels_agree() -> None:
+@pytest.mark.parametrize("alpha, threads", [(0.003, 1), (0.003, 2), (0.012, 1), (0.012, 2)])
+def test_the_walled_heat_step_conserves_heat_and_the_kernels_agree(alpha: float, threads: int) -> None:
+    """One substep and four (alpha), one thread and two (the stamp and the stencil side by side)."""
     grid = Grid((0.0, 0.0, 0.0), 0.02, (14, 12, 10))
     rng = np.random.default_rng(3)
     walls = rng.random(grid.shape) < 0.2
     target = np.where(walls, 0.0, rng.random(grid.shape))
-    fields = [HeatField(grid, target, backend=b, walls=walls, **FIELD) for b in ("numpy", "numba")]
+    kw = {**FIELD, "alpha": alpha}
+    fields = [HeatField(grid, target, backend=b, walls=walls, **kw) for b in ("numpy", "numba")]
+    assert fields[0]._n_sub == (1 if alpha < 0.005 else 4)
     for f in fields:
         f.u[...] = np.where(walls, 0.0, rng.random(grid.shape)) if f is fields[0] else fields[0].u
-    points = rng.uniform(0.02, 0.18, (5, 3))
-    for _ in range(20):
-        for f in fields:
-            f.step(points)
+    points = rng.uniform(0.02, 0.18, (40, 3))
+    before = set_threads(threads)
+    try:
+        for _ in range(20):
+            for f in fields:
+                f.step(points)
+    finally:
+        set_threads(before)
     np.testing.assert_allclose(fields[1].u, fields[0].u, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(*(f.sample(points)[1] for f in fields), rtol=1e-10, atol=1e-10)
     # without a source the free cells keep their heat (insulated walls and border)
-    quiet = HeatField(grid, target, backend="numba", walls=walls, **{**FIELD, "beta": 0.0})
+    quiet = HeatField(grid, target, backend="numba", walls=walls, **{**kw, "beta": 0.0})
     quiet.u[...] = np.where(walls, 0.0, rng.random(grid.shape))
     before = quiet.u[~walls].sum()
     for _ in range(50):
@@ -166,6 +197,25 @@ def test_a_detection_on_a_known_obstacle_is_the_environments_even_mis_isolated()
     wrong = Isolation(5, found.point + [0.0, 0.0, 0.1], found.normal, found.force, found.fit + 0.01)
     assert knows.classify(Q_READY, wrong, residual) == "obstacle"
     assert builders.scene_knowledge(model).classify(Q_READY, wrong, residual) == "object"
+
+
+def test_the_robot_driven_at_an_obstacle_stops_short_of_it() -> None:
+    """Commanded straight at a box for 2 s, the guarded arm ends at the damper's safety distance, not in it."""
+    model = Panda()
+    box, point, _ = _touching_box(model, 7)
+    box = replace(box, position=tuple(np.array(box.position) + 0.08 * (np.array(box.position) - point) /
+                                      np.linalg.norm(np.array(box.position) - point)))  # 8 cm off the hand
+    guard = ObstacleClearance(model, builders.panda_surface(model, 0.02), [box])
+    toward = np.array(box.position) - point
+    frame = model.link_states(Q_READY, [7], np.zeros((1, 3)))
+    local = frame.rotation[0].T @ (point - frame.origin[0])  # the hand's point nearest the box, in its frame
+    q, dt, least = Q_READY.copy(), 0.01, np.inf
+    for _ in range(200):
+        jacobian = model.link_states(q, [7], local[None]).jacobian[0][:3]
+        wanted = np.linalg.pinv(jacobian) @ (0.2 * toward / np.linalg.norm(toward))  # 0.2 m/s at the box
+        q = q + dt * guard.guard(q, wanted)
+        least = min(least, guard.distances_at(q).min())
+    assert guard.safety_m - 0.005 < least < guard.safety_m + 0.01
 
 
 def test_the_robot_slows_down_towards_an_obstacle_and_stops_short_of_it() -> None:

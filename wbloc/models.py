@@ -16,14 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from wbloc.files import read_user_file
-from wbloc.shapes import Shape, matrix_rpy, rpy_matrix
 from wbloc.portable import matmul
+from wbloc.shapes import Shape, matrix_rpy, rpy_matrix, size_error
 
-#: The bundled models (the ball, the table, the shelf): ``urdf/`` at the repository's top, in the package.
+#: The bundled models (the table, the shelf): ``urdf/`` at the repository's top, in the package.
 MODEL_DIR = Path(__file__).resolve().parent / "urdf"
 #: Size of a model file [bytes], and the most shapes one may hold.
 MAX_MODEL_BYTES = 1_000_000
 MAX_SHAPES = 200
+#: Largest length [m] or angle [rad] a model file may give.
+MAX_VALUE = 1000.0
 
 
 def _floats(text: str | None, n: int, what: str, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
@@ -35,8 +37,8 @@ def _floats(text: str | None, n: int, what: str, default: tuple[float, ...] | No
         values = tuple(float(v) for v in text.split())
     except ValueError:
         raise ValueError(f"{what} must be {n} numbers, got {text[:40]!r}") from None
-    if len(values) != n or not all(np.isfinite(values)):
-        raise ValueError(f"{what} must be {n} finite numbers, got {text[:40]!r}")
+    if len(values) != n or not all(abs(v) <= MAX_VALUE for v in values):
+        raise ValueError(f"{what} must be {n} numbers within +-{MAX_VALUE:g}, got {text[:40]!r}")
     return values
 
 
@@ -53,13 +55,18 @@ def _geometry(collision: ElementTree.Element, where: str) -> tuple[str, tuple[fl
         raise ValueError(f"{where}: a collision needs one geometry")
     g = geometry[0]
     if g.tag == "box":
-        return "box", _floats(g.get("size"), 3, f"{where} box size")
-    if g.tag == "cylinder":
-        return "cylinder", (_floats(g.get("radius"), 1, f"{where} cylinder radius")[0],
-                            _floats(g.get("length"), 1, f"{where} cylinder length")[0])
-    if g.tag == "sphere":
-        return "sphere", _floats(g.get("radius"), 1, f"{where} sphere radius")
-    raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder or sphere)")
+        kind, size = "box", _floats(g.get("size"), 3, f"{where} box size")
+    elif g.tag == "cylinder":
+        kind, size = "cylinder", (_floats(g.get("radius"), 1, f"{where} cylinder radius")[0],
+                                  _floats(g.get("length"), 1, f"{where} cylinder length")[0])
+    elif g.tag == "sphere":
+        kind, size = "sphere", _floats(g.get("radius"), 1, f"{where} sphere radius")
+    else:
+        raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder or sphere)")
+    error = size_error(kind, size)
+    if error:
+        raise ValueError(f"{where}: {error}")
+    return kind, size
 
 
 def _link_poses(root: ElementTree.Element, links: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -79,18 +86,17 @@ def _link_poses(root: ElementTree.Element, links: list[str]) -> dict[str, tuple[
     if len(roots) != 1:
         raise ValueError(f"the links must form one tree, found {len(roots)} roots")
     poses = {roots[0]: (np.eye(3), np.zeros(3))}
-
-    def pose(name: str, depth: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        if name not in poses:
-            if depth > len(links):
+    for name in links:  # each link's chain up to a posed one, then posed down it (no recursion)
+        chain = []
+        while name not in poses:
+            if len(chain) > len(links):
                 raise ValueError("the joints form a cycle")
-            up, xyz, rpy = parent[name]
-            r_up, p_up = pose(up, depth + 1)
-            poses[name] = (matmul(r_up, rpy_matrix(rpy)), matmul(r_up, np.asarray(xyz)) + p_up)
-        return poses[name]
-
-    for name in links:
-        pose(name)
+            chain.append(name)
+            name = parent[name][0]
+        for child in reversed(chain):
+            up, xyz, rpy = parent[child]
+            r_up, p_up = poses[up]
+            poses[child] = (matmul(r_up, rpy_matrix(rpy)), matmul(r_up, np.asarray(xyz)) + p_up)
     return poses
 
 
@@ -107,6 +113,10 @@ def urdf_shapes(path: str | Path) -> tuple[Shape, ...]:
     if root.tag != "robot":
         raise ValueError(f"the root element must be <robot>, got <{root.tag}>")
     links = [link.get("name", f"link{i}") for i, link in enumerate(root.findall("link"))]
+    if not links:
+        raise ValueError("the model has no link")
+    if len(set(links)) != len(links):
+        raise ValueError(f"link {next(n for n in links if links.count(n) > 1)!r} is named twice")
     poses = _link_poses(root, links)
     shapes: list[Shape] = []
     for link, name in zip(root.findall("link"), links):

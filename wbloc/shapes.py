@@ -9,17 +9,27 @@ extent along its own axes, a cylinder's axis is its own z, and a pose is a posit
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import numba
 import numpy as np
 
-from wbloc.portable import cos, matmul, sin
+from wbloc.portable import cos, matmul, norm, sin
 
 ShapeKind = Literal["box", "cylinder", "sphere"]
 #: The compiled kernels' code for each kind.
 KIND_CODES = {"box": 0, "cylinder": 1, "sphere": 2}
+#: What a shape's ``size`` holds, per kind.
+SIZES = {"box": ("x", "y", "z"), "cylinder": ("radius", "length"), "sphere": ("radius",)}
+
+
+def size_error(kind: str, size: tuple[float, ...]) -> str | None:
+    """Why ``size`` does not describe a ``kind`` (a message naming what it holds), or None."""
+    if len(size) != len(SIZES[kind]) or not all(v > 0 for v in size):
+        return f"a {kind} needs size = [{', '.join(SIZES[kind])}] [m], all > 0, got {list(size)}"
+    return None
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -43,9 +53,9 @@ class Shape:
     name: str = "obstacle"
 
     def __post_init__(self) -> None:
-        expected = {"box": 3, "cylinder": 2, "sphere": 1}[self.kind]
-        if len(self.size) != expected or not all(s > 0 for s in self.size):
-            raise ValueError(f"a {self.kind} needs {expected} positive sizes, got {list(self.size)}")
+        error = size_error(self.kind, self.size)
+        if error:
+            raise ValueError(error)
 
     @property
     def rotation(self) -> np.ndarray:
@@ -75,10 +85,19 @@ class Shape:
 
 def matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
     """Roll-pitch-yaw [rad] of a rotation (the inverse of :func:`rpy_matrix`, pitch within +-pi/2)."""
-    pitch = float(np.arcsin(np.clip(-r[2, 0], -1.0, 1.0))) + 0.0  # no -0.0
+    # math's (the C library's), not numpy's, whose vectorised arcsin and arctan2 may differ between CPUs
+    pitch = math.asin(min(1.0, max(-1.0, -float(r[2, 0])))) + 0.0  # no -0.0
     if abs(r[2, 0]) < 1.0 - 1e-12:
-        return float(np.arctan2(r[2, 1], r[2, 2])), pitch, float(np.arctan2(r[1, 0], r[0, 0]))
-    return float(np.arctan2(-r[1, 2], r[1, 1])), pitch, 0.0  # gimbal lock: the roll takes the yaw
+        return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
+    return math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0  # gimbal lock: the roll takes the yaw
+
+
+def quaternion_matrix(q: np.ndarray) -> np.ndarray:
+    """The rotation of quaternion (w, x, y, z), normalised here (uniform over rotations when q is normal)."""
+    w, x, y, z = np.asarray(q, dtype=float) / norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def signed_distance(shape: Shape, points: np.ndarray) -> np.ndarray:
@@ -135,5 +154,5 @@ def shape_distance(kind, size, rotation, position, x, y, z):
     return np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(ex, max(ey, ez)), 0.0)
 
 
-__all__ = ["Shape", "ShapeKind", "matrix_rpy", "packed", "rpy_matrix", "scene_distance", "shape_distance",
-           "signed_distance"]
+__all__ = ["SIZES", "Shape", "ShapeKind", "matrix_rpy", "packed", "quaternion_matrix", "rpy_matrix",
+           "scene_distance", "shape_distance", "signed_distance", "size_error"]

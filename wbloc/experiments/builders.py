@@ -123,7 +123,8 @@ def make_field(scenario: Scenario) -> HeatField:
     """A fresh HEDAC field over the scenario's grid and target, its known obstacles walls of the field."""
     f = scenario.field
     return HeatField(scenario.grid.grid(), scenario.target_density(), alpha=f.alpha, beta=f.beta, sigma=f.sigma,
-                     dt=scenario.run.dt, solver=f.solver, backend=f.backend, walls=scenario.wall_cells())
+                     dt=scenario.run.dt, solver=f.solver, backend=f.backend, walls=scenario.wall_cells(),
+                     no_target=scenario.target_kept_off())
 
 
 def make_gains(scenario: Scenario, variant: Variant) -> ControlGains:
@@ -242,12 +243,14 @@ def collision_checker(robot: Robot) -> AbstractContextManager[PandaBody | None]:
 
 
 def initial_configuration(robot: Robot, box: Box, rng: np.random.Generator, body: PandaBody | None = None,
-                          max_tries: int = MAX_START_TRIES, obstacles: tuple[int, ...] = ()) -> np.ndarray:
+                          max_tries: int = MAX_START_TRIES, obstacles: tuple[int, ...] = (),
+                          where: str = "target") -> np.ndarray:
     """A uniformly drawn valid start: joints clear of their limits, the explored part inside ``box``.
 
     Planar: the final link inside. Panda: the end-effector inside, links clear of
     the floor and, if ``body`` (the Panda in a PyBullet client) is given, of each
     other and by OBSTACLE_CLEARANCE of the client's bodies ``obstacles`` (it is teleported to each candidate).
+    ``where``: the scenario's table that sets ``box``, named when no start is found.
     """
     lim = robot.limits
     margin = START_LIMIT_MARGIN * (lim.upper - lim.lower)
@@ -258,7 +261,8 @@ def initial_configuration(robot: Robot, box: Box, rng: np.random.Generator, body
             return q
     raise InfeasibleSetup(f"no valid start configuration in {max_tries} draws: the robot's "
                           f"{'final link' if isinstance(robot, PlanarArm) else 'end-effector'} must fit inside the "
-                          f"box {box} with joints clear of their limits", "target")
+                          f"box {box} with joints clear of their limits"
+                          + (" and the arm clear of the known obstacles" if obstacles else ""), where)
 
 
 def _planar_start_ok(arm: PlanarArm, box: Box, q: np.ndarray, body: None, obstacles: tuple[int, ...]) -> bool:

@@ -29,7 +29,7 @@ from wbloc.robots import Panda
 from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.belief import Belief
 from wbloc.sensing.clearance import CommandGuard, Guards, SelfClearance
-from wbloc.shapes import Shape, matrix_rpy, scene_distance
+from wbloc.shapes import Shape, matrix_rpy, quaternion_matrix, scene_distance
 from wbloc.sim import ContactDetector, ProprioceptiveDetector, TorqueDetector, Touch, World, other_collisions
 from wbloc.sim.render import Camera
 from wbloc.sim.meter import MotionMeter
@@ -182,14 +182,6 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
             world.remove_body(probe)
     raise InfeasibleSetup(f"no pose of the object clear of the robot's start configuration and the known obstacles "
                           f"in {max_tries} draws (a smaller object, or a larger target box)", "object")
-
-
-def quaternion_matrix(q: np.ndarray) -> np.ndarray:
-    """The rotation of quaternion (w, x, y, z), normalised here (uniform over rotations when q is normal)."""
-    w, x, y, z = np.asarray(q, dtype=float) / norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 class Probe:
@@ -614,7 +606,8 @@ class LocalizationTrial:
         obstacles = scenario.obstacle_shapes()
         blocked = tuple(world.add_obstacle(shape) for shape in obstacles)
         rng = start_rng(self.seed)
-        q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked)
+        q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked,
+                                                 where=scenario.start_table)
         world.reset_arm(q0)
         #: The hidden object's solid (``[object]``; None: the ball) and its centre.
         self.solid = None
@@ -636,7 +629,8 @@ class LocalizationTrial:
                 where = [round(float(v), 4) for v in self.centre]
                 raise InfeasibleSetup(f"the ball at {where} is in the way of every one of {MAX_CLEAR_STARTS + 1} "
                                       f"start configurations drawn", "ball.position")
-            q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked)
+            q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked,
+                                                where=scenario.start_table)
             world.reset_arm(q0)
             redrawn += 1
         self.truth = ContactDetector(world, self.ball)

@@ -36,7 +36,7 @@ from wbloc.hedac.grid import Box
 from wbloc.models import urdf_shapes
 from wbloc.robots import panda_identified
 from wbloc.sensing.monitor import RETURN_MAX_S, RETURN_S
-from wbloc.shapes import Shape, scene_distance
+from wbloc.shapes import Shape, scene_distance, size_error
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "localization.toml"
@@ -224,10 +224,6 @@ class BallConfig(Config):
 #: (sensing.clearance.OBSTACLE_SAFETY_M), so its agents cannot cover a layer that thick, whose heat pulled its
 #: links against the table and held them there (4 of 50 table.toml trials of links5-7 stalled so for 100 s).
 OBSTACLE_TARGET_CLEARANCE_M = 0.03
-#: What an obstacle's ``size`` holds, per shape.
-SHAPE_SIZES = {"box": "[x, y, z] (its extents)", "cylinder": "[radius, length]", "sphere": "[radius]"}
-
-
 @dataclass(frozen=True)
 class ObstacleConfig(Config):
     """A known object of the scene (``[[obstacles]]``): in the physics, in the robot's knowledge of its scene and
@@ -251,9 +247,9 @@ class ObstacleConfig(Config):
             raise ScenarioError("give either shape (with size) or urdf")
         if self.urdf is not None and self.size:
             raise ScenarioError("size is the model file's: give it for a shape only", "size")
-        if self.shape is not None and len(self.size) != len(SHAPE_SIZES[self.shape].split(",")):
-            raise ScenarioError(f"a {self.shape} needs size = {SHAPE_SIZES[self.shape]}, got {len(self.size)} "
-                                f"values", "size")
+        error = None if self.shape is None else size_error(self.shape, self.size)
+        if error:
+            raise ScenarioError(error, "size")
 
     def shapes(self, base_dir: Path, label: str) -> tuple[Shape, ...]:
         """The obstacle's solids in the world (a model file's read from ``base_dir``), named after ``label``."""
@@ -291,9 +287,9 @@ class ObjectConfig(Config):
     friction: float = bounded(0.0, ge=0, le=10)
 
     def check(self) -> None:
-        if len(self.size) != len(SHAPE_SIZES[self.shape].split(",")):
-            raise ScenarioError(f"a {self.shape} needs size = {SHAPE_SIZES[self.shape]}, got {len(self.size)} "
-                                f"values", "size")
+        error = size_error(self.shape, self.size)
+        if error:
+            raise ScenarioError(error, "size")
 
     def solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float]) -> Shape:
         """The object's solid at a pose."""
@@ -807,6 +803,13 @@ class Scenario(Config):
         return self.target_box()
 
     @property
+    def start_table(self) -> str:
+        """The table that sets :meth:`start_box`."""
+        r = self.robot
+        return "robot.start_lower" if isinstance(r, PandaRobotConfig) and r.start_lower is not None \
+            else self.box_table
+
+    @property
     def box_table(self) -> str:
         """The table that sets :meth:`target_box`: ``target`` (its lower and upper) or ``grid``."""
         return "target" if self.target.lower or self.target.upper else "grid"
@@ -971,13 +974,19 @@ class Scenario(Config):
         its agents out of)."""
         grid, t = self.grid.grid(), self.target
         name = {"image": t.image, "npy": t.array}.get(t.kind)
-        kept_off = self._near_obstacles(OBSTACLE_TARGET_CLEARANCE_M)
-        if kept_off is not None:
-            try:
-                return targets.normalized(grid, self._target_density(grid, t, name) * ~kept_off)
-            except ValueError:
-                raise ScenarioError("the known obstacles fill the whole target", "obstacles") from None
-        return self._target_density(grid, t, name)
+        density = self._target_density(grid, t, name)
+        kept_off = self.target_kept_off()
+        if kept_off is None:
+            return density
+        try:
+            return targets.normalized(grid, density * ~kept_off)
+        except ValueError:
+            raise ScenarioError("the known obstacles fill the whole target", "obstacles") from None
+
+    def target_kept_off(self) -> np.ndarray | None:
+        """The cells where no target may be (bool, the grid's shape): within OBSTACLE_TARGET_CLEARANCE_M of a
+        known obstacle; None without obstacles."""
+        return self._near_obstacles(OBSTACLE_TARGET_CLEARANCE_M)
 
     def _target_density(self, grid: Grid, t: TargetConfig, name: str | None) -> np.ndarray:
         try:

@@ -192,6 +192,17 @@ class DctHeatSolver:
         return scipy.fft.idctn(self.decay * u_hat + self.gain * s_hat, type=2, norm="ortho")
 
 
+def normalized_without(grid: Grid, target: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """``target`` zero in ``cells`` (bool) and normalised again (itself when it is zero there already)."""
+    if not np.any(target[cells]):
+        return target
+    kept = np.where(cells, 0.0, target)
+    total = grid.integral(kept)
+    if not total > 0:
+        raise ValueError("the target lies entirely where it may not be (inside walls)")
+    return kept / total
+
+
 def ergodic_metric(grid: Grid, target: np.ndarray, e: np.ndarray) -> float:
     """Eq. 20: ||max(e, 0)||_2 / integral(p), norms as integrals over Omega."""
     return math.sqrt(grid.integral(np.maximum(e, 0.0) ** 2)) / grid.integral(target)
@@ -203,7 +214,8 @@ class HeatField:
     One :meth:`step` per control tick does eq. 7 (coverage of the agents'
     positions over the tick), eqs. 9, 2, 1, 3 (coverage density, residual,
     source), then eqs. 4-5 (diffusion over the tick; ``walls``, bool cells: insulated walls inside
-    the domain, the known obstacles, whose cells hold the ghost values the walls imply). :meth:`sample` reads
+    the domain, the known obstacles, whose cells hold the ghost values the walls imply; ``no_target``, bool
+    cells: where the target is 0, the walls at least). :meth:`sample` reads
     temperature and gradient at points; :attr:`ergodicity` is eq. 20 divided
     by its value before any coverage (1 at the start, 0 for full coverage);
     :attr:`retargets` counts the calls of :meth:`set_target`.
@@ -221,6 +233,7 @@ class HeatField:
         solver: Solver = "explicit",
         backend: Backend = "numba",
         walls: np.ndarray | None = None,
+        no_target: np.ndarray | None = None,
     ):
         if target.shape != grid.shape:
             raise ValueError(f"target shape {target.shape} != grid shape {grid.shape}")
@@ -228,6 +241,12 @@ class HeatField:
             raise ValueError("walls need the grid's shape and the explicit solver")
         self.grid, self.alpha, self.beta, self.dt = grid, alpha, beta, dt
         self.walls = None if walls is None or not walls.any() else np.asarray(walls, dtype=bool)
+        if no_target is not None and self.walls is not None:
+            no_target = np.asarray(no_target, dtype=bool) | self.walls
+        #: The cells where the target is 0 whatever is set (the walls at least), None where it may be anywhere.
+        self.no_target = self.walls if no_target is None else np.asarray(no_target, dtype=bool)
+        if self.no_target is not None:
+            target = normalized_without(grid, target, self.no_target)
         self.eps = eps_from_sigma(sigma)
         self.backend: Backend = backend
         self.solver: Solver = solver
@@ -260,8 +279,8 @@ class HeatField:
         density = np.asarray(density, dtype=float)
         if density.shape != self.grid.shape:
             raise ValueError(f"target shape {density.shape} != grid shape {self.grid.shape}")
-        if self.walls is not None:
-            density = np.where(self.walls, 0.0, density)  # no target inside a wall
+        if self.no_target is not None:
+            density = np.where(self.no_target, 0.0, density)
         total = self.grid.integral(density)
         if not total > 0 or not np.all(density >= 0):
             raise ValueError("a target must be non-negative with a positive integral")

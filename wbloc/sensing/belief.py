@@ -402,6 +402,8 @@ class Belief:
         #: The centres of the grid's cells in the prior box (C order) and their weights, carved throughout.
         self.cells = np.ascontiguousarray(np.stack([m.ravel() for m in mesh], axis=1))
         possible = self.in_prior(self.cells)  # all of them but those the known obstacles take
+        if not possible.any():
+            raise ValueError("no centre of the prior box is a radius clear of the known obstacles")
         self.cell_weights = possible / float(np.count_nonzero(possible))
         self._cell_swept = np.zeros(len(self.cells), dtype=np.bool_)
         # each cell spans half a cell about its centre, the outermost ones out to the prior box's faces: the
@@ -416,6 +418,8 @@ class Belief:
         self._cell_lo = np.stack([bounds[k][0][index[:, k]] for k in range(3)], axis=1)
         self._cell_hi = np.stack([bounds[k][1][index[:, k]] for k in range(3)], axis=1)
         self._cell_volume = np.prod(self._cell_hi - self._cell_lo, axis=1)
+        if self.obstacles:  # the prior's volume: the cells' a radius clear of them
+            self._volume = float(self._cell_volume[possible].sum())
         self._far = tuple(np.ascontiguousarray(b[2]) for b in bounds)  # centre to farthest corner, per axis
         #: (M,) each cell's centre to its farthest corner [m]: a cell is lowered at ``limit`` less this.
         self.cell_radius = np.linalg.norm(np.maximum(self.cells - self._cell_lo, self._cell_hi - self.cells), axis=1)

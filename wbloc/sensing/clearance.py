@@ -120,6 +120,18 @@ def damped_velocity(q_dot, pairs, distance, index, local, normal, rot, origin, a
             q_dot += (shortfall / norm2) * g
 
 
+def link_spheres(points: SurfacePoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each link's samples start in ``points`` (sorted by link; N_LINKS + 1 bounds), and the sphere about
+    their mean that holds them, in the link's frame: centres (7, 3) [m], radii (7,) [m]."""
+    if np.any(np.diff(points.link) < 0):
+        raise ValueError("surface samples must be sorted by link")
+    starts = np.searchsorted(points.link, np.arange(1, N_LINKS + 2)).astype(np.int64)
+    centres = np.array([points.local[points.link == k].mean(axis=0) for k in range(1, N_LINKS + 1)])
+    radii = np.array([np.linalg.norm(points.local[points.link == k] - centres[k - 1], axis=1).max()
+                      for k in range(1, N_LINKS + 1)])
+    return starts, centres, radii
+
+
 class SelfClearance:
     """The velocity damper of the module docstring on the robot's model (its kinematics and geometry).
 
@@ -129,18 +141,13 @@ class SelfClearance:
 
     def __init__(self, model: Panda, points: SurfacePoints, distances: LinkDistances,
                  safety_m: float = SAFETY_M, damper_s: float = DAMPER_S) -> None:
-        if np.any(np.diff(points.link) < 0):
-            raise ValueError("surface samples must be sorted by link")
         self.model, self.points, self.distances = model, points, distances
         self.safety_m, self.damper_s = safety_m, damper_s
         # each link's samples against the grid of every link more than one joint away (both ways: a corner
         # of one may reach between the other's samples)
         self._pairs = np.array([(a, b) for a in range(1, N_LINKS + 1) for b in range(1, N_LINKS + 1) if abs(a - b) > 1],
                                dtype=np.int64)
-        self._starts = np.searchsorted(points.link, np.arange(1, N_LINKS + 2)).astype(np.int64)
-        self._centres = np.array([points.local[points.link == k].mean(axis=0) for k in range(1, N_LINKS + 1)])
-        self._radii = np.array([np.linalg.norm(points.local[points.link == k] - self._centres[k - 1], axis=1).max()
-                                for k in range(1, N_LINKS + 1)])
+        self._starts, self._centres, self._radii = link_spheres(points)
         self._distance = np.empty(len(self._pairs))
         self._samples = np.empty(len(points.link))
         self._point = np.empty(len(self._pairs), dtype=np.int64)
@@ -289,15 +296,10 @@ class ObstacleClearance:
 
     def __init__(self, model: Panda, points: SurfacePoints, shapes: Sequence[Shape], reach: float = 0.1,
                  safety_m: float = OBSTACLE_SAFETY_M, damper_s: float = DAMPER_S) -> None:
-        if np.any(np.diff(points.link) < 0):
-            raise ValueError("surface samples must be sorted by link")
         self.model, self.points, self.shapes = model, points, tuple(shapes)
         self.reach, self.safety_m, self.damper_s = reach, safety_m, damper_s
         self._packed = packed(self.shapes)
-        self._starts = np.searchsorted(points.link, np.arange(1, N_LINKS + 2)).astype(np.int64)
-        self._centres = np.array([points.local[points.link == k].mean(axis=0) for k in range(1, N_LINKS + 1)])
-        self._radii = np.array([np.linalg.norm(points.local[points.link == k] - self._centres[k - 1], axis=1).max()
-                                for k in range(1, N_LINKS + 1)])
+        self._starts, self._centres, self._radii = link_spheres(points)
         self._distance = np.empty((N_LINKS, len(self.shapes)))
         self._point = np.empty((N_LINKS, len(self.shapes)), dtype=np.int64)
         self._links = list(range(1, N_LINKS + 1))
@@ -344,5 +346,5 @@ class Guards:
         return q_dot
 
 
-__all__ = ["CommandGuard", "Guards", "ObstacleClearance", "SelfClearance", "damped_velocity", "obstacle_damped_velocity",
-           "obstacle_distances", "pair_distances", "sample_distances"]
+__all__ = ["CommandGuard", "Guards", "ObstacleClearance", "SelfClearance", "damped_velocity", "link_spheres",
+           "obstacle_damped_velocity", "obstacle_distances", "pair_distances", "sample_distances"]
