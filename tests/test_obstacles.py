@@ -22,6 +22,7 @@ from wbloc.hedac.grid import Grid
 from wbloc.models import MODEL_DIR, urdf_shapes
 from wbloc.sensing.clearance import ObstacleClearance
 from wbloc.sensing.isolation import Isolation
+from wbloc.sensing.scene import SceneKnowledge
 from wbloc.shapes import Shape, packed, rpy_matrix, scene_distance, shape_distance, signed_distance
 
 Q_READY = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])  # [rad] arm raised, hand 0.48 m up
@@ -314,3 +315,21 @@ def test_a_run_among_clutter_draws_the_scene_from_above_and_from_the_side(tmp_pa
     assert (out / "scene.png").stat().st_size > 10_000
     lines = (out / "trials.jsonl").read_text().splitlines()
     assert len(lines) == 2 and all('"object_rpy": [0.0, 0.0, ' in line for line in lines)
+
+
+def test_with_floor_fit_a_mis_isolated_floor_contact_is_the_floors() -> None:
+    model = Panda()
+    q = np.array([0.0, 1.6, 0.0, -0.3, 0.0, 2.5, 0.8])  # leaning forward, the fingers low
+    points = builders.panda_surface(model, 0.01)
+    knows = builders.scene_knowledge(model)
+    world = knows._world(q)
+    low = int(np.argmin(world[:, 2]))
+    floor_z = float(world[low, 2]) - 0.005  # the floor 5 mm under the robot's lowest point
+    states = model.link_states(q, [int(points.link[low])], points.local[low][None])
+    residual = states.jacobian[0][:3].T @ np.array([0.0, 0.0, 10.0])  # the floor pushes it up
+    isolated = builders.contact_isolator(model).isolate(q, residual)
+    wrong = Isolation(4, np.array([0.3, 0.0, floor_z + 0.3]), isolated.normal, isolated.force, isolated.fit + 0.01)
+    fit, plain = (SceneKnowledge(model, floor_z, knows._points, floor_fit=f) for f in (True, False))
+    assert fit.classify(q, wrong, residual) == "floor"
+    assert plain.classify(q, wrong, residual) == "object"  # the earlier rule: the point and its link only
+    assert fit.classify(q, isolated._replace(fit=0.0), residual) == "floor"  # on the floor itself

@@ -208,11 +208,12 @@ def self_clearance(model: Panda) -> SelfClearance:
 
 
 def scene_knowledge(model: Panda, clearance: SelfClearance | None = None,
-                    obstacles: Sequence[Shape] = ()) -> SceneKnowledge:
+                    obstacles: Sequence[Shape] = (), floor_fit: bool = False) -> SceneKnowledge:
     """What the robot knows of its scene: the floor at its base's height, the known ``obstacles``, and its
-    own body (with a ``clearance``, the distances between its links: a robot that may touch itself)."""
+    own body (with a ``clearance``, the distances between its links: a robot that may touch itself);
+    ``floor_fit``: see :class:`SceneKnowledge`."""
     return SceneKnowledge(model, float(model.base_position[2]), panda_surface(model, SCENE_SPACING),
-                          clearance=clearance, obstacles=obstacles)
+                          clearance=clearance, obstacles=obstacles, floor_fit=floor_fit)
 
 
 def obstacle_clearance(model: Panda, obstacles: Sequence[Shape]) -> ObstacleClearance:

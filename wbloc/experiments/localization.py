@@ -112,8 +112,8 @@ def make_detector(world: World, scenario: Scenario, ball_id: int, seed: int, mod
     limits = world.generator.limits if world.generator is not None else None  # the robot knows its own
     monitor = ContactMonitor(MomentumObserver(model, config.gain, world.dt_physics, world.gravity),
                              config.threshold_values(), builders.contact_isolator(model),
-                             builders.scene_knowledge(model, clearance, scenario.obstacle_shapes()), limits,
-                             config.probe_return_s)
+                             builders.scene_knowledge(model, clearance, scenario.obstacle_shapes(), config.floor_fit),
+                             limits, config.probe_return_s)
     return ProprioceptiveDetector(world, sensors, monitor, ball_id)
 
 

@@ -17,6 +17,7 @@ import importlib
 import importlib.util
 import io
 import json
+import math
 import re
 import sys
 import tomllib
@@ -342,7 +343,10 @@ class DetectorConfig(Config):
     sensor noise (the ``momentum`` detector's is in ``[sensing]``); probe_return_s
     [s]: the touch-and-release probe's move forward again before its free hold,
     so that stiction cancels (``wbloc.sensing.monitor``; 0: the earlier probe; at
-    most 0.06 s, well short of the back-off, so the free hold stays free).
+    most 0.06 s, well short of the back-off, so the free hold stays free); floor_fit: a detection is
+    the floor's also when a contact on the floor at a point of the robot near it explains the residual as
+    well as the isolated contact (as a known obstacle's is; false: only the isolated point and its link
+    are looked at, as in the earlier records).
     """
 
     kind: Literal["momentum", "contact", "torque"] = "momentum"
@@ -350,6 +354,7 @@ class DetectorConfig(Config):
     gain: float = bounded(100.0, gt=0, le=1e5)
     noise_std: float = bounded(0.0, ge=0, le=1e3)
     probe_return_s: float = bounded(RETURN_S, ge=0, le=RETURN_MAX_S)
+    floor_fit: bool = False
 
     def check(self) -> None:
         if isinstance(self.thresholds, tuple):
@@ -868,11 +873,13 @@ class Scenario(Config):
             raise ScenarioError("the belief localizes a ball: a belief over an object's pose is not built yet "
                                 "(hide a [ball], or drop the belief)", f"variants[{tracking[0]}].target"
                                 if self.variants[tracking[0]].target == "belief" else "belief.track")
-        reach = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).bounding_radius
-        size = min(u - lo for lo, u in zip(box.lower, box.upper))
-        if o.position is None and (2 * reach >= size if not o.resting else 2 * reach >= min(
-                box.upper[0] - box.lower[0], box.upper[1] - box.lower[1])):
-            raise ScenarioError(f"an object {2 * reach:.3g} m across does not fit in the target box {box}", "object.size")
+        half = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents
+        extents = [u - lo for lo, u in zip(box.lower, box.upper)]
+        # drawn upright: its footprint's diagonal within the box's floor; free: its bounding ball within the box
+        across, room = (2 * math.hypot(half[0], half[1]), min(extents[:2])) if o.resting else \
+            (2 * float(np.sqrt(np.sum(half ** 2))), min(extents))
+        if o.position is None and across >= room:
+            raise ScenarioError(f"an object {across:.3g} m across does not fit in the target box {box}", "object.size")
         if o.resting and o.support_z is not None and not box.lower[2] - 1e-9 <= o.support_z < box.upper[2]:
             raise ScenarioError(f"the support at z = {o.support_z:g} m is not within the target box's heights "
                                 f"[{box.lower[2]:g}, {box.upper[2]:g})", "object.support_z")

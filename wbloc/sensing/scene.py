@@ -29,15 +29,17 @@ class SceneKnowledge:
     floor_z [m]: the height of the floor plane; points: samples of the robot's surface (about 1 cm
     apart will do), for the distance between links; margin [m]; clearance: the distances between its
     links, to weigh a self-contact against the isolated one (None: a robot that cannot touch itself);
-    obstacles: the scene's known solids.
+    obstacles: the scene's known solids; floor_fit: the floor is tried as an obstacle's contact is.
     """
 
     def __init__(self, model: Panda, floor_z: float, points: SurfacePoints, margin: float = MARGIN,
-                 clearance: SelfClearance | None = None, obstacles: Sequence[Shape] = ()) -> None:
+                 clearance: SelfClearance | None = None, obstacles: Sequence[Shape] = (),
+                 floor_fit: bool = False) -> None:
         self.model, self.floor_z, self.margin = model, float(floor_z), margin
         self._points = points
         self.clearance = clearance
         self.obstacles = tuple(obstacles)
+        self.floor_fit = floor_fit
 
     def _world(self, q: np.ndarray) -> np.ndarray:
         states = self.model.link_states(q, list(range(1, N_LINKS + 1)), np.zeros((N_LINKS, 3)))
@@ -46,7 +48,9 @@ class SceneKnowledge:
 
     def classify(self, q: np.ndarray, isolation: Isolation, residual: np.ndarray | None = None) -> ContactKind:
         """``floor``: the contact lies within the margin of the floor, or its link reaches that close to
-        it (half the margin); ``obstacle``: it lies within the margin of a known obstacle, or some link
+        it (half the margin), or (``floor_fit``, with the ``residual``) a contact on the floor at a point
+        of the robot within the margin of it explains the residual as well as the isolated one, within
+        SELF_FIT_SLACK; ``obstacle``: it lies within the margin of a known obstacle, or some link
         does and (with the ``residual``) a contact there explains it as well as the isolated one, within
         SELF_FIT_SLACK (:meth:`obstacle_fit`: a mis-isolated touch of the table is still the table's);
         ``self``: it lies within the margin of a link that is not its neighbour, or (with a clearance
@@ -57,6 +61,10 @@ class SceneKnowledge:
         if isolation.point[2] < self.floor_z + self.margin or \
                 world[on_link, 2].min() < self.floor_z + self.margin / 2:
             return "floor"
+        if self.floor_fit and residual is not None:
+            low = world[:, 2] < self.floor_z + self.margin
+            if low.any() and self.obstacle_fit(q, residual, low) < isolation.fit + SELF_FIT_SLACK:
+                return "floor"
         if self.obstacles:
             near = scene_distance(self.obstacles, world) < self.margin
             if scene_distance(self.obstacles, isolation.point)[0] < self.margin or (
@@ -71,7 +79,8 @@ class SceneKnowledge:
         return "object"
 
     def obstacle_fit(self, q: np.ndarray, residual: np.ndarray, near: np.ndarray) -> float:
-        """How well a contact on a known obstacle at one of the surface samples ``near`` (bool, per sample)
+        """How well a contact on the environment (a known obstacle, the floor) at one of the surface samples
+        ``near`` (bool, per sample)
         explains ``residual`` (7,) [N m]: ||r - J^T f|| / ||r|| least over f and the samples (J: the
         sample's point Jacobian at ``q``; the obstacle does not move)."""
         index = np.flatnonzero(near)
