@@ -68,3 +68,15 @@ def test_the_cycle_finder_finds_a_cycle() -> None:
     graph["wbloc.hedac.policy"] = graph["wbloc.hedac.policy"] | {"wbloc.hedac.explorer"}
     cycle = _cycle(graph)
     assert cycle[0] == cycle[-1] and sorted(cycle[1:]) == ["wbloc.hedac.explorer", "wbloc.hedac.policy"]
+
+
+#: The base modules: every layer uses them, and they import no other module of wbloc but each other.
+BASE = {"wbloc.config", "wbloc.errors", "wbloc.files", "wbloc.portable", "wbloc.cache", "wbloc.shapes",
+        "wbloc.models"}
+
+
+def test_the_base_modules_import_nothing_above_them() -> None:
+    graph = import_graph()
+    assert BASE <= set(graph)
+    above = {name: sorted(graph[name] - BASE) for name in BASE if graph[name] - BASE}
+    assert not above, above

@@ -221,9 +221,9 @@ class BallConfig(Config):
     friction: float = bounded(0.0, ge=0, le=10)
 
 
-#: No target within this distance [m] of a known obstacle: the robot keeps 2 cm from them
-#: (sensing.clearance.OBSTACLE_SAFETY_M), so its agents cannot cover a layer that thick, whose heat pulled its
-#: links against the table and held them there (4 of 50 table.toml trials of links5-7 stalled so for 100 s).
+#: No target within this distance [m] of a known obstacle: the 2 cm the robot keeps from them
+#: (sensing.clearance.OBSTACLE_SAFETY_M) and half a cell. Its agents cannot cover that layer, whose heat pulled
+#: its links against the table and held them there (4 of 50 table.toml trials of links5-7 stalled so for 100 s).
 OBSTACLE_TARGET_CLEARANCE_M = 0.03
 @dataclass(frozen=True)
 class ObstacleConfig(Config):
