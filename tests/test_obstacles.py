@@ -300,6 +300,14 @@ def test_a_ball_placed_inside_an_obstacle_is_refused() -> None:
         load_scenario(table)
 
 
+def test_too_many_obstacles_are_refused_naming_the_first_one_too_many() -> None:
+    table = load_scenario(SCENARIO_DIR / "localization.toml").to_dict()
+    table["obstacles"] = [{"shape": "sphere", "size": [0.01], "position": [0.5, 0.5, 0.01 + 0.03 * k]}
+                          for k in range(201)]
+    with pytest.raises(ScenarioError, match=r"obstacles\[200\]: more than 200 solids"):
+        load_scenario(table)
+
+
 def test_a_missing_model_file_is_refused_naming_its_obstacle(tmp_path, capsys) -> None:
     path = tmp_path / "bad.toml"
     path.write_text((SCENARIO_DIR / "table.toml").read_text())  # ../urdf/table.urdf is not beside it

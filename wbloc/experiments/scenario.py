@@ -34,7 +34,7 @@ from wbloc.hedac import ControlGains, Grid
 from wbloc.hedac import targets
 from wbloc.hedac.field import eps_from_sigma, explicit_substeps, footprint_radius_cells
 from wbloc.hedac.grid import Box
-from wbloc.models import urdf_shapes
+from wbloc.models import MAX_SHAPES, urdf_shapes
 from wbloc.robots import panda_identified
 from wbloc.sensing.monitor import RETURN_MAX_S, RETURN_S
 from wbloc.shapes import Shape, scene_distance, size_error
@@ -1019,6 +1019,9 @@ def _obstacle_shapes(obstacles: tuple[ObstacleConfig, ...], base_dir: Path) -> t
             shapes += obstacle.shapes(base_dir, f"obstacle{i}")
         except ScenarioError as exc:
             raise exc.within(f"obstacles[{i}]") from None
+        if len(shapes) > MAX_SHAPES:
+            raise ScenarioError(f"more than {MAX_SHAPES} solids in all (every one is checked at every control "
+                                f"tick)", f"obstacles[{i}]")
     return tuple(shapes)
 
 
