@@ -160,6 +160,7 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
     else:
         lower += upright.bounding_radius
         upper -= upright.bounding_radius
+    lift = START_CLEARANCE + 2 * SUPPORT_GAP_M if o.resting else 0.0  # tested clear this high: its support aside
     probe = None
     try:
         for _ in range(max_tries):
@@ -169,7 +170,6 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
             else:
                 position = tuple(float(v) for v in rng.uniform(lower, upper))
                 solid = o.solid(position, matrix_rpy(quaternion_matrix(rng.standard_normal(4))))
-            lift = START_CLEARANCE + 2 * SUPPORT_GAP_M if o.resting else 0.0  # its support is not in its way
             test = replace(solid, position=(solid.position[0], solid.position[1], solid.position[2] + lift))
             if probe is not None:
                 world.remove_body(probe)
@@ -606,9 +606,12 @@ class LocalizationTrial:
         obstacles = scenario.obstacle_shapes()
         blocked = tuple(world.add_obstacle(shape) for shape in obstacles)
         rng = start_rng(self.seed)
-        q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked,
-                                                 where=scenario.start_table)
-        world.reset_arm(q0)
+
+        def start() -> np.ndarray:
+            return builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked,
+                                                  where=scenario.start_table)
+
+        world.reset_arm(start())
         #: The hidden object's solid (``[object]``; None: the ball) and its centre.
         self.solid = None
         if scenario.object is not None and not self._free_motion:
@@ -629,9 +632,7 @@ class LocalizationTrial:
                 where = [round(float(v), 4) for v in self.centre]
                 raise InfeasibleSetup(f"the ball at {where} is in the way of every one of {MAX_CLEAR_STARTS + 1} "
                                       f"start configurations drawn", "ball.position")
-            q0 = builders.initial_configuration(robot, scenario.start_box(), rng, world.panda, obstacles=blocked,
-                                                where=scenario.start_table)
-            world.reset_arm(q0)
+            world.reset_arm(start())
             redrawn += 1
         self.truth = ContactDetector(world, self.ball)
         clearance = builders.self_clearance(robot) if scenario.robot.self_collision else None
@@ -651,9 +652,10 @@ class LocalizationTrial:
                 field.set_target(belief.occupancy())
         #: The belief the record reports, if the scenario keeps one for this variant.
         self.tracker = tracker if tracks else None
-        guards = ([clearance] if clearance else []) + ([builders.obstacle_clearance(robot, obstacles)] if obstacles
-                                                        else [])
-        guard = None if not guards else guards[0] if len(guards) == 1 else Guards(guards)
+        guards: list[CommandGuard] = [clearance] if clearance is not None else []
+        if obstacles:
+            guards.append(builders.obstacle_clearance(robot, obstacles))
+        guard = guards[0] if len(guards) == 1 else Guards(guards) if guards else None
         self.search = Search(world, self.detector, self.ball, scenario.world.budget_s, tracker, guard)
 
     def __enter__(self) -> Self:

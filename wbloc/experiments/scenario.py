@@ -906,8 +906,7 @@ class Scenario(Config):
         """Whether each cell's centre lies within ``within`` [m] of a known obstacle; None without obstacles."""
         if not self.obstacles:
             return None
-        grid = self.grid.grid()
-        return (scene_distance(self.obstacle_shapes(), grid.centres()) < within).reshape(grid.shape)
+        return _cell_distances(self.obstacle_shapes(), self.grid) < within
 
     def variant(self, name: str) -> Variant:
         for v in self.variants:
@@ -1009,6 +1008,16 @@ class Scenario(Config):
             key = {"image": "image", "npy": "array"}.get(t.kind, "kind")
             raise ScenarioError(f"{show_value(name)}: {exc}" if name else str(exc), f"target.{key}") from None
 
+
+
+@functools.lru_cache(maxsize=4)
+def _cell_distances(shapes: tuple[Shape, ...], grid: GridConfig) -> np.ndarray:
+    """The signed distance [m] of each cell centre of ``grid`` to the nearest of ``shapes`` (read-only, the grid's
+    shape): once per scene, for the walls and the target's clearance of every trial."""
+    g = grid.grid()
+    out = scene_distance(shapes, g.centres()).reshape(g.shape)
+    out.setflags(write=False)
+    return out
 
 
 @functools.lru_cache(maxsize=16)

@@ -61,15 +61,13 @@ class SceneKnowledge:
         if isolation.point[2] < self.floor_z + self.margin or \
                 world[on_link, 2].min() < self.floor_z + self.margin / 2:
             return "floor"
-        if self.floor_fit and residual is not None:
-            low = world[:, 2] < self.floor_z + self.margin
-            if low.any() and self.obstacle_fit(q, residual, low) < isolation.fit + SELF_FIT_SLACK:
-                return "floor"
+        if self.floor_fit and residual is not None and \
+                self._explained(q, residual, world[:, 2] < self.floor_z + self.margin, isolation):
+            return "floor"
         if self.obstacles:
             near = scene_distance(self.obstacles, world) < self.margin
             if scene_distance(self.obstacles, isolation.point)[0] < self.margin or (
-                    near.any() and (residual is None or
-                                    self.obstacle_fit(q, residual, near) < isolation.fit + SELF_FIT_SLACK)):
+                    near.any() if residual is None else self._explained(q, residual, near, isolation)):
                 return "obstacle"
         others = np.abs(self._points.link - isolation.link) > 1
         if np.any(np.linalg.norm(world[others] - isolation.point, axis=1) < self.margin):
@@ -78,11 +76,15 @@ class SceneKnowledge:
             return "self"
         return "object"
 
+    def _explained(self, q: np.ndarray, residual: np.ndarray, near: np.ndarray, isolation: Isolation) -> bool:
+        """Whether a contact on the environment at some sample ``near`` explains ``residual`` as well as the
+        isolated contact, within SELF_FIT_SLACK."""
+        return bool(near.any()) and self.obstacle_fit(q, residual, near) < isolation.fit + SELF_FIT_SLACK
+
     def obstacle_fit(self, q: np.ndarray, residual: np.ndarray, near: np.ndarray) -> float:
         """How well a contact on the environment (a known obstacle, the floor) at one of the surface samples
-        ``near`` (bool, per sample)
-        explains ``residual`` (7,) [N m]: ||r - J^T f|| / ||r|| least over f and the samples (J: the
-        sample's point Jacobian at ``q``; the obstacle does not move)."""
+        ``near`` (bool, per sample) explains ``residual`` (7,) [N m]: ||r - J^T f|| / ||r|| least over f and the
+        samples (J: the sample's point Jacobian at ``q``; the environment does not move)."""
         index = np.flatnonzero(near)
         jacobian = self.model.link_states(np.asarray(q, dtype=float), self._points.link[index].tolist(),
                                           self._points.local[index]).jacobian[:, :3]

@@ -72,8 +72,8 @@ TANGENTIAL_STIFFNESS_RATIO = 2.0 / 3.0
 
 
 class _SoftBody:
-    """A static body (a ball, an object) whose contact with the robot is a spring-damper (stiffness [N/m], damping [N s/m])
-    with Coulomb friction (coefficient ``friction``, 0: none): the robot meets it through the forces
+    """A static body (a ball, an object) whose contact with the robot is a spring-damper (stiffness [N/m],
+    damping [N s/m]) with Coulomb friction (coefficient ``friction``, 0: none): the robot meets it through the forces
     :meth:`World._soft_contacts` applies, not through PyBullet's rigid contacts; ``contacts`` are the
     rows of the last step, ``depths`` its penetration per robot link, ``slips`` the stretch of each
     link's tangential spring [m]."""

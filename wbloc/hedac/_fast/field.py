@@ -358,6 +358,7 @@ class FastField:
         #: The faces between free and wall cells (wall_faces), None without walls.
         self.faces = None if walls is None else wall_faces(walls.reshape(shape3))
         if self.faces is not None:
+            self._flat_u = self.u.reshape(-1)  # a view: the walls' kernels index cells flat
             self._face_values = np.empty((2, self.faces[0].size))
             self._wall_sums = (np.empty(self.faces[3].size), np.empty(self.faces[3].size, dtype=np.int64))
 
@@ -387,10 +388,7 @@ class FastField:
         if work is None:
             work = self._work[chunks] = np.zeros((chunks, 4) + cov.shape[1:])
         footprint = (2.0 * reach + 1.0) ** (3 if cov.shape[2] > 1 else 2)  # cells an agent covers, about
-        faces = self.faces
-        if faces is not None:
-            flat = u.reshape(-1)
-            _gather_faces(flat, faces[0], faces[1], *self._face_values)
+        self._gather()
         if self.explicit and self.n_sub == 1 and chunks > 1 and \
                 points3.shape[0] * footprint >= SIDE_BY_SIDE * cov.size:
             out = np.empty(2)
@@ -408,26 +406,31 @@ class FastField:
         integral_sq = source_sum(p, cov, inv_total, box, p_uniform) * self.cell_volume
         if self.explicit:
             scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
-            if faces is None:
+            if self.faces is None:
                 _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, self.n_sub, box, p_uniform, work)
-            for substep in range(self.n_sub if faces is not None else 0):  # the faces' values of every substep
-                if substep:
-                    _gather_faces(u.reshape(-1), faces[0], faces[1], *self._face_values)
-                _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, 1, box, p_uniform, work)
-                self._insulate(substep + 1 == self.n_sub)
+            else:  # one substep at a time, each taking back what crossed the walls' faces
+                for substep in range(self.n_sub):
+                    if substep:
+                        self._gather()
+                    _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, 1, box, p_uniform, work)
+                    self._insulate(substep + 1 == self.n_sub)
         else:
             _source(p, cov, inv_total, s)
         return cov_integral, integral_sq
+
+    def _gather(self) -> None:
+        """Before a substep: the values either side of each wall face (nothing without walls)."""
+        if self.faces is not None:
+            _gather_faces(self._flat_u, self.faces[0], self.faces[1], *self._face_values)
 
     def _insulate(self, last: bool) -> None:
         """After a plain substep: no heat through the walls' faces; after the last, the walls' ghost values."""
         if self.faces is None:
             return
         free_cell, _, slot, walls = self.faces
-        flat = self.u.reshape(-1)
-        _insulate_faces(flat, self.coef, free_cell, *self._face_values)
+        _insulate_faces(self._flat_u, self.coef, free_cell, *self._face_values)
         if last:
-            _fill_walls(flat, walls, slot, free_cell, *self._wall_sums)
+            _fill_walls(self._flat_u, walls, slot, free_cell, *self._wall_sums)
 
     def fill_source(self, cov_integral: float) -> None:
         """The source array = max(e, 0)^2 of the current coverage (unnormalised), for inspection."""
