@@ -200,7 +200,7 @@ def test_the_isolation_belief_reproduces_its_records() -> None:
 def test_the_information_rule_measures_along_the_widest_axis() -> None:
     """variance_reduction is the linear-Gaussian fall of the covariance's trace: largest along the principal
     axis, equal for a direction and its opposite, and (exactly) |C u|^2 / (u^T C u + sigma^2)."""
-    from wbloc.experiments.localization import variance_reduction
+    from wbloc.sensing.belief import variance_reduction
 
     rng = np.random.default_rng(0)
     a = rng.normal(size=(3, 3))

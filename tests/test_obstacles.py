@@ -258,13 +258,14 @@ def test_the_table_scenario_hides_a_can_standing_on_the_table_clear_of_its_clutt
                 explore(t.search, t.policy)
                 record = t.record()
                 assert record.ball_position == solid.position and record.object_rpy == solid.rpy
-                assert record.estimate is None  # no belief over an object's pose yet
+                assert record.estimate is None  # one touch implies no centre of an object (no belief here)
     assert len(set(yaws)) == 3
 
 
 def test_a_free_object_is_drawn_in_any_orientation_inside_the_box() -> None:
     s = load_scenario(SCENARIO_DIR / "table.toml")
-    s = replace(s, object=replace(s.object, resting=False), world=replace(s.world, budget_s=0.1))
+    s = replace(s, object=replace(s.object, resting=False), world=replace(s.world, budget_s=0.1),
+                variants=tuple(v for v in s.variants if v.target != "belief"))  # a pose belief holds resting ones
     box = s.target_box()
     tilts = []
     for trial in range(4):
@@ -275,7 +276,7 @@ def test_a_free_object_is_drawn_in_any_orientation_inside_the_box() -> None:
     assert min(tilts) < 0.99  # not all upright
 
 
-def test_an_object_inside_an_obstacle_or_with_a_belief_is_refused_in_one_line(tmp_path) -> None:
+def test_an_object_inside_an_obstacle_or_free_with_a_belief_is_refused_in_one_line(tmp_path) -> None:
     path = tmp_path / "bad.toml"
     text = (SCENARIO_DIR / "table.toml").read_text().replace('urdf = "../urdf/table.urdf"',
                                                               f'urdf = "{MODEL_DIR / "table.urdf"}"')
@@ -284,8 +285,8 @@ def test_an_object_inside_an_obstacle_or_with_a_belief_is_refused_in_one_line(tm
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
     assert "object.position" in proc.stderr and "inside a known obstacle" in proc.stderr
     table = load_scenario(SCENARIO_DIR / "table.toml").to_dict()
-    table["variants"][0]["target"] = "belief"
-    with pytest.raises(ScenarioError, match="a belief over an object's pose is not built yet"):
+    table["object"]["resting"] = False
+    with pytest.raises(ScenarioError, match=r"variants\[5\].target: the belief over an object's pose holds a resting"):
         load_scenario(table, base_dir=SCENARIO_DIR)
 
 

@@ -278,10 +278,20 @@ def localization_table(results: Path, name: str = "localization", variants: list
     return "\n".join(rows) + "\n\n" + _source(results, name)
 
 
+def _belief_cells(e: dict, budget: float) -> dict[str, str]:
+    """A belief variant's summary, formatted for the belief tables' cells."""
+    return {"first": _km(e["km_median_time_s"], e["km_median_time_ci"], budget),
+            "localized": f"{e['localized']}/{e['trials']}",
+            "to_localize": _km(e["km_time_localized_s_median"], e["km_time_localized_ci"], budget),
+            "touches": _f(e["touches_median"], 0),
+            "centre": f"{_mm(e['estimate_error_m_median'])} ({_mm(e['estimate_error_m_p90'])})",
+            "coverage": " / ".join(_share(c) for c in e["coverage"].values()),
+            "wrong": _wrong(e["wrong_localizations"])}
+
+
 def belief_table(results: Path, name: str = "belief") -> str:
     """Localizing with the belief: the first touch, the claim, the error and the calibration."""
     s = _load(results, name)
-    budget = s["budget_s"]
     rows = ["| variant | first touch, KM median [95 %] | localized to "
             f"{s['belief_tolerance_m'] * 1000:g} mm | time to localize, KM median [95 %] | of localized | touches "
             "| centre error mm (p90) | truth in the 95 % region | of the localized: coverage at 50 / 80 / 90 / 95 % "
@@ -289,15 +299,28 @@ def belief_table(results: Path, name: str = "belief") -> str:
     for v, e in s["variants"].items():
         if "localized" not in e:
             continue
-        rows.append(
-            f"| {v} | {_km(e['km_median_time_s'], e['km_median_time_ci'], budget)} | {e['localized']}/{e['trials']} "
-            f"| {_km(e['km_time_localized_s_median'], e['km_time_localized_ci'], budget)} "
-            f"| {_f(e['time_localized_s_median_of_localized'], 2)} | {_f(e['touches_median'], 0)} "
-            f"| {_mm(e['estimate_error_m_median'])} ({_mm(e['estimate_error_m_p90'])}) "
-            f"| {_f(e['calibration'] and 100 * e['calibration'], 0)} % "
-            f"| {' / '.join(_share(c) for c in e['coverage'].values())} "
-            f"| {_wrong(e['wrong_localizations'])} |")
+        c = _belief_cells(e, s["budget_s"])
+        rows.append(f"| {v} | {c['first']} | {c['localized']} | {c['to_localize']} "
+                    f"| {_f(e['time_localized_s_median_of_localized'], 2)} | {c['touches']} | {c['centre']} "
+                    f"| {_f(e['calibration'] and 100 * e['calibration'], 0)} % | {c['coverage']} | {c['wrong']} |")
     return "\n".join(rows) + "\n\n" + _source(results, name)
+
+
+def pose_table(results: Path) -> str:
+    """Localizing a resting object's pose on the table and the shelf: the belief variants' claims and errors."""
+    rows = ["| scenario | variant | first touch, KM median [95 %] | localized to 5 mm / 5 deg | time to localize, KM "
+            "median [95 %] | touches | centre error mm (p90) | yaw error deg (p90) | of the localized: coverage at "
+            "50 / 80 / 90 / 95 % | wrong [95 %] |", "|" + "---|" * 10]
+    for name in ("table", "shelf"):
+        s = _load(results, name)
+        for v, e in s["variants"].items():
+            if "localized" not in e:
+                continue
+            c = _belief_cells(e, s["budget_s"])
+            rows.append(f"| {name} | {v} | {c['first']} | {c['localized']} | {c['to_localize']} | {c['touches']} "
+                        f"| {c['centre']} | {_f(e['angle_error_deg_median'], 1)} ({_f(e['angle_error_deg_p90'], 1)}) "
+                        f"| {c['coverage']} | {c['wrong']} |")
+    return "\n".join(rows) + "\n\n" + _source(results, "table", "shelf")
 
 
 def _share(share: dict) -> str:
@@ -535,6 +558,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "localization": lambda r: localization_table(r),
     "table": lambda r: localization_table(r, "table"),
     "shelf": lambda r: localization_table(r, "shelf"),
+    "pose": pose_table,
     "belief": belief_table,
     "belief-rules": belief_rules_table,
     "effects": effects_table,

@@ -121,7 +121,8 @@ def localization_summary(scenario: Scenario, records: list[Record]) -> dict:
             "detection_delay_s_max": float(max(delays)) if delays else None,
             "other_collisions": dict(Counter(c for r in rows for c in r.other_collisions)),
             **_sensing_summary(rows),
-            **_belief_summary(rows, budget, scenario.run.seed, scenario.belief.tolerance_m),
+            **_belief_summary(rows, budget, scenario.run.seed, scenario.belief.tolerance_m,
+                              scenario.belief.tolerance_deg),
         })
         out["variants"][v.name] = entry
     out["logrank_vs_first"] = stats.compare(groups, budget)
@@ -133,13 +134,15 @@ def localization_summary(scenario: Scenario, records: list[Record]) -> dict:
 COVERAGE_LEVELS = (0.5, 0.8, 0.9, 0.95)
 
 
-def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, tolerance: float) -> dict:
+def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, tolerance: float,
+                    tolerance_deg: float) -> dict:
     """With a belief over the ball's centre: time to localize (the Kaplan-Meier median and its interval,
     the rest censored at the budget; the median over localized trials and its CI), touches, time from the
     first touch to localized, calibration (the truth inside the 95 % credible region), prior mass removed by
     free space before the first touch; over the localized trials, the coverage at each of COVERAGE_LEVELS
     (the share whose truth_level is within it) and the wrong localizations (centre error above
-    ``tolerance`` [m]), each with its 95 % Wilson interval. Empty without a belief."""
+    ``tolerance`` [m], or an object's yaw error above ``tolerance_deg``), each with its 95 % Wilson interval; an
+    object's yaw errors over the localized trials. Empty without a belief."""
     believed = [r for r in rows if r.belief_mass_swept is not None]
     if not believed:
         return {}
@@ -150,6 +153,9 @@ def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, to
     claims = [r for r in believed if r.time_localized_s is not None]
     levels = [r.truth_level for r in claims if r.truth_level is not None]
     claimed = [r.estimate_error_m for r in claims if r.estimate_error_m is not None]
+    wrong = [r for r in claims if r.estimate_error_m is not None and (
+        r.estimate_error_m > tolerance or (r.angle_error_deg is not None and r.angle_error_deg > tolerance_deg))]
+    angles = [r.angle_error_deg for r in claims if r.angle_error_deg is not None]
     samples = [r.effective_samples for r in claims if r.effective_samples is not None]
     return {
         "localized": int(sum(localized)),
@@ -164,7 +170,9 @@ def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, to
         "calibration_trials": len(judged),
         "belief_mass_swept_median": float(np.median([r.belief_mass_swept for r in believed])),
         "coverage": {f"{level:g}": _share(sum(t <= level for t in levels), len(levels)) for level in COVERAGE_LEVELS},
-        "wrong_localizations": _share(sum(e > tolerance for e in claimed), len(claimed)),
+        "wrong_localizations": _share(len(wrong), len(claimed)),
+        "angle_error_deg_median": float(np.median(angles)) if angles else None,
+        "angle_error_deg_p90": float(np.percentile(angles, 90)) if angles else None,
         "effective_samples_median": float(np.median(samples)) if samples else None,
     }
 

@@ -35,6 +35,7 @@ from wbloc.sensing.belief import link_distances as compute_link_distances
 from wbloc.sensing.isolation import COARSE_SPACING, FINE_SPACING
 from wbloc.sensing.clearance import ObstacleClearance, SelfClearance
 from wbloc.sensing.manifold import ManifoldModel
+from wbloc.sensing.pose import PoseBelief
 from wbloc.shapes import Shape
 
 if TYPE_CHECKING:
@@ -167,9 +168,22 @@ def panda_surface(model: Panda, spacing: float) -> SurfacePoints:
 _DISTANCES: list[LinkDistances] = []
 
 
-def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> Belief:
-    """The robot's belief over the ball's centre as the scenario's ``[belief]`` says, drawing from ``rng``."""
+def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> Belief | PoseBelief:
+    """The robot's belief as the scenario's ``[belief]`` says, drawing from ``rng``: over the ball's centre, or
+    over a resting ``[object]``'s pose on its support."""
     b = scenario.belief
+    o = scenario.object
+    if o is not None:
+        box = scenario.target_box()
+        manifold = ManifoldModel(b.surface_offset_m, b.surface_std_m, b.surface_dof, b.point_std_m,
+                                 float(b.point_dof or 1.0), b.outlier, b.spurious)
+        return PoseBelief(model, o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                          box.lower[2] if o.support_z is None else o.support_z, box, scenario.grid.grid(),
+                          link_distances(model), panda_surface(model, MANIFOLD_SPACING), manifold,
+                          miss_probability=b.miss_probability, particles=b.particles, rng=rng,
+                          tolerance_m=b.tolerance_m, tolerance_deg=b.tolerance_deg,
+                          repeat=b.repeat_m if b.repeat_m is not None else 2.0 * b.point_std_m,
+                          obstacles=scenario.obstacle_shapes())
     manifold, surface = None, None
     if b.touch_model == "manifold":
         manifold = ManifoldModel(b.surface_offset_m, b.surface_std_m, b.surface_dof, b.point_std_m,

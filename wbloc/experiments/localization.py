@@ -24,10 +24,11 @@ from wbloc.experiments.scenario import BeliefConfig, Scenario
 from wbloc.experiments.seeds import Stream, start_rng, trial_seed, trial_stream
 from wbloc.hedac import HeatField, Policy, PolicyFactory
 from wbloc.hedac.grid import Box
-from wbloc.portable import cos, distance, dot, matmul, norm, sin, solve_spd3
+from wbloc.portable import cos, distance, matmul, norm, sin, solve_spd3
 from wbloc.robots import Panda
 from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.belief import Belief
+from wbloc.sensing.pose import PoseBelief
 from wbloc.sensing.clearance import CommandGuard, Guards, SelfClearance
 from wbloc.shapes import Shape, matrix_rpy, quaternion_matrix, scene_distance
 from wbloc.sim import ContactDetector, ProprioceptiveDetector, TorqueDetector, Touch, World, other_collisions
@@ -227,13 +228,6 @@ class Probe:
         return matmul(jp.T, solve_spd3(matmul(jp, jp.T) + PROBE_DAMPING**2 * np.eye(3), v))
 
 
-def variance_reduction(cov: np.ndarray, u: np.ndarray, noise: float) -> float:
-    """The expected fall of the trace of a belief's covariance ``cov`` (3, 3) [m^2] from one measurement
-    of u . c with error std ``noise`` [m] (linear-Gaussian: |cov u|^2 / (u^T cov u + noise^2))."""
-    cu = matmul(cov, u)
-    return float(dot(cu, cu) / (dot(u, cu) + noise**2))
-
-
 def probe_directions(u0: np.ndarray, angle: float, count: int = 8) -> np.ndarray:
     """``count`` unit vectors at ``angle`` [rad] from ``u0`` (3,), evenly around it."""
     e1 = np.cross(u0, [1.0, 0.0, 0.0] if abs(u0[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -245,7 +239,8 @@ def probe_directions(u0: np.ndarray, angle: float, count: int = 8) -> np.ndarray
 
 
 class BeliefTracker:
-    """The robot's belief over a trial (:class:`wbloc.sensing.Belief`) and what it drives.
+    """The robot's belief over a trial (:class:`wbloc.sensing.Belief` over a ball's centre, or
+    :class:`~wbloc.sensing.pose.PoseBelief` over a resting object's pose) and what it drives.
 
     Every control tick the free space at the measured configuration; every touch
     on the ball; for a belief variant (``field`` given, ``localize``) the HEDAC
@@ -263,7 +258,7 @@ class BeliefTracker:
     new touch.
     """
 
-    def __init__(self, belief: Belief, config: BeliefConfig, model: Panda, dt: float,
+    def __init__(self, belief: Belief | PoseBelief, config: BeliefConfig, model: Panda, dt: float,
                  field: HeatField | None = None, localize: bool = False, workspace: Box | None = None) -> None:
         self.belief, self.config, self.model, self.dt = belief, config, model, dt
         self.field, self.localize, self.workspace = field, localize, workspace
@@ -296,8 +291,7 @@ class BeliefTracker:
                "history": np.array(self.history).reshape(-1, 6),
                "cells": belief.cells, "grid": np.array([[t, *w] for t, w in self.snapshots]).reshape(
                    -1, 1 + len(belief.cells))}
-        if belief.particles:
-            out["particles"] = np.column_stack([belief.points, belief.weights])
+        out.update(belief.arrays())
         return out
 
     def after_tick(self, q: np.ndarray, time_s: float, in_contact: bool = False) -> None:
@@ -354,13 +348,12 @@ class BeliefTracker:
             return True
         states = self.model.link_states(q, [touch.body], np.zeros((1, 3)))
         local = matmul(states.rotation[0].T, touch.point - states.origin[0])
-        if norm(touch.point - self.belief.mean) > self.belief.radius + REANCHOR_M:  # the isolation is off
+        if norm(touch.point - self.belief.mean) > self.belief.outer + REANCHOR_M:  # the isolation is off
             nearest = self.belief.nearest_surface(q, touch.body)
             local = local if nearest is None else nearest
         self._last = (touch.body, local)
         if new:  # a repeat of earlier evidence goes on with the probes under way
-            box = self.belief.prior_box
-            self._implied = np.clip(touch.point + self.belief.radius * touch.normal, box.lower, box.upper)
+            self._implied = self.belief.implied(touch.point, touch.normal)
             self._spread_probes = 0
         self._tried.append(touch.point - self._aim)
         self._plan(q)
@@ -420,28 +413,29 @@ class BeliefTracker:
         u0 = point - centre
         u0 = u0 / norm(u0) if norm(u0) > 1e-6 else np.array([0.0, 0.0, 1.0])
         tried = np.array([t / max(norm(t), 1e-9) for t in self._tried])
-        stand = radius + self.config.standoff_m
-        informed = self.config.probe_rule == "information" and not self._spread
-        if informed:
-            cov, noise = self.belief.covariance, self.belief.touch_scale
-            informed = cov[0, 0] + cov[1, 1] + cov[2, 2] >= INFORMATION_FLOOR_M2
+        stand = self.belief.outer + self.config.standoff_m
+        informed = self.config.probe_rule == "information" and not self._spread and \
+            self.belief.informative(INFORMATION_FLOOR_M2)
         angles = INFORMATION_ANGLES_DEG if informed else (PROBE_ANGLE_DEG,)
-        reachable, scores, open_ = [], [], []
+        reachable, open_ = [], []
         for u1 in np.concatenate([probe_directions(u0, np.radians(a)) for a in angles]):
             start = centre + stand * u1
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
+            if not self.belief.admits(start):
+                continue
             reachable.append(u1)
-            # the expected fall of the belief's variance from a touch that measures u1 . c; or the farthest
-            # (in angle) from every direction tried
-            scores.append(variance_reduction(cov, u1, noise) if informed else -np.max(matmul(tried, u1)))
             # information rule: not near a probe given up (the spread rule moves on by itself: it was tried)
             open_.append(not informed or all(float(u1 @ b) <= BLOCKED_COS for b in self._blocked))
         if any(open_):
-            reachable, scores = [u for u, o in zip(reachable, open_) if o], [v for v, o in zip(scores, open_) if o]
+            reachable = [u for u, o in zip(reachable, open_) if o]
         else:  # every direction given up: all of them again
             self._blocked.clear()
+        # the expected fall of the belief's variance from a touch coming in along each direction; or the farthest
+        # (in angle) from every direction tried
+        scores = list(self.belief.probe_scores(centre, stand, reachable, self.belief.touch_scale)) if informed \
+            else [-np.max(matmul(tried, u1)) for u1 in reachable]
         best = None
         if reachable:
             top = max(scores)
@@ -693,11 +687,19 @@ class LocalizationTrial:
         if localizing:
             estimate = belief.mean
         error = distance(estimate, self.centre) if estimate is not None else None
-        truth = self._true_contact() if found else None
+        # an object's pose: its yaw beside the centre (scored over the object's symmetry)
+        pose = isinstance(belief, PoseBelief) and bool(tracker.touches)
+        truth = (self.centre, self.solid.rpy[2]) if isinstance(belief, PoseBelief) else (self.centre,)
+        angle_error = belief.angle_error_deg(truth[-1]) if pose and localizing else None
+        tolerance = scenario.belief.tolerance_m if self.solid is not None else scenario.ball.tolerance
+        within = error is not None and error <= tolerance and (
+            angle_error is None or angle_error <= scenario.belief.tolerance_deg)
+        contact = self._true_contact() if found else None
         agents = getattr(self.policy, "agents", None)
         detection = search.first_detection
         fit = detection.isolation.fit if located and proprioceptive and detection is not None else None
-        credible = belief.credible_radius() if tracker is not None and tracker.touches else None
+        credible = None if tracker is None or not tracker.touches else \
+            belief.position_radius() if pose else belief.credible_radius()
         return LocalizationRecord(
             variant=self.variant, trial=self.trial, seed=self.seed, found=found is not None, time_s=time_s,
             detector=scenario.detector.kind,
@@ -713,21 +715,21 @@ class LocalizationTrial:
             ergodic_final=float(search.curve[-1]) if search.curve else None,
             policy=scenario.variant(self.variant).policy,
             sensing=scenario.sensing.preset,
-            true_link=truth.link if truth else None,
-            link_correct=(truth.body == found.body) if (truth and located) else None,
-            true_contact_point=tuple(float(v) for v in truth.point) if truth else None,
-            contact_point_error_m=distance(found.point, truth.point) if (truth and located) else None,
-            within_tolerance=error is not None and error <= scenario.ball.tolerance,
+            true_link=contact.link if contact else None,
+            link_correct=(contact.body == found.body) if (contact and located) else None,
+            true_contact_point=tuple(float(v) for v in contact.point) if contact else None,
+            contact_point_error_m=distance(found.point, contact.point) if (contact and located) else None,
+            within_tolerance=within,
             force_at_detection_n=self.truth.force_at(time_s) if found else None,
             peak_force_n=self.truth.peak_force(time_s) if found else None,
             false_alarms=search.false_alarms, environment_detections=search.environment_detections,
             misclassified=search.misclassified, isolation_fit=fit, motion_s=search.ticks * scenario.run.dt,
             q_detection=tuple(float(v) for v in detection.q) if located and proprioceptive and detection else None,
-            true_body=truth.body if truth else None,
+            true_body=contact.body if contact else None,
             time_localized_s=tracker.localized_s if tracker is not None else None,
             touches=len(tracker.touches) if tracker is not None else int(found is not None),
             credible_radius_m=credible,
-            truth_in_credible=belief.contains(self.centre) if credible is not None else None,
+            truth_in_credible=belief.contains(*truth) if credible is not None else None,
             belief_mass_swept=belief.mass_swept if belief is not None else None,
             curve=np.array(search.curve), path=np.array(search.path), image=image,
             residual=np.array(self.detector.trace) if proprioceptive else None,
@@ -735,9 +737,11 @@ class LocalizationTrial:
             belief=tracker.arrays() if tracker is not None else None,
             peak_acceleration_ratio=float(self.meter.peak[0]), peak_jerk_ratio=float(self.meter.peak[1]),
             peak_torque_rate_ratio=float(self.meter.peak[2]),
-            stop_distance_m=self._stop_distance(truth) if truth is not None else None,
-            truth_level=belief.truth_level(self.centre) if credible is not None else None,
-            effective_samples=belief.effective_samples if credible is not None else None)
+            stop_distance_m=self._stop_distance(contact) if contact is not None else None,
+            truth_level=belief.truth_level(*truth) if credible is not None else None,
+            effective_samples=belief.effective_samples if credible is not None else None,
+            estimate_rpy=(0.0, 0.0, belief.yaw) if pose and localizing else None, angle_error_deg=angle_error,
+            credible_angle_deg=belief.angle_radius_deg() if pose else None)
 
     def _stop_distance(self, truth: Touch) -> float | None:
         """How far [m] the touched point of the robot moved from the threshold crossing until the robot held

@@ -112,6 +112,12 @@ class LocalizationRecord(TrialRecord):
     true centre, at the end: uniform on [0, 1] when the belief is calibrated),
     effective_samples (Kish's, of its particles at the end).
     object_rpy [rad]: a hidden object's true orientation (``ball_position``: its centre; None for a ball).
+    With a belief over a resting object's pose: estimate_rpy [rad] the believed orientation (its yaw
+    the belief's), angle_error_deg [deg] its yaw's error over the object's symmetry (None for a
+    cylinder, which has no yaw), estimate_error_m the centre's error, credible_radius_m the centre's
+    95 % radius and credible_angle_deg [deg] the yaw's 95 % half-width; within_tolerance: both within the
+    belief's tolerance_m and tolerance_deg; truth_level and truth_in_credible over the pose (the
+    largest of the position's and the yaw's errors, each over its tolerance).
     peak_acceleration_ratio, peak_jerk_ratio, peak_torque_rate_ratio: the largest
     |q_ddot_j| / a_max_j, |jerk_j| / j_max_j and |tau_dot_j| / tau_dot_max over the
     joints and the physics steps outside contact with the ball, from the simulated
@@ -174,6 +180,9 @@ class LocalizationRecord(TrialRecord):
     truth_level: float | None = bounded(None, ge=0, le=1)
     effective_samples: float | None = bounded(None, ge=0)
     object_rpy: tuple[float, float, float] | None = None
+    estimate_rpy: tuple[float, float, float] | None = None
+    angle_error_deg: float | None = bounded(None, ge=0)
+    credible_angle_deg: float | None = bounded(None, ge=0)
     curve: np.ndarray | None = _array()
     path: np.ndarray | None = _array()
     image: np.ndarray | None = _array()

@@ -450,7 +450,11 @@ class BeliefConfig(Config):
     spread (a touch it takes for an outlier) is probed at the centre the touch
     implies, a few times, then explored by HEDAC again, its target the belief.
     claim_level: the credible level whose radius must be ``tolerance_m`` (records
-    and summaries keep reporting the 95 % radius).
+    and summaries keep reporting the 95 % radius). A hidden ``[object]``'s belief
+    is over its pose on its support (``wbloc.sensing.pose``: always from the robot's
+    geometry, with the ``surface_*``, ``outlier`` and ``spurious`` parameters):
+    localized when ``claim_level`` of it lies within ``tolerance_m`` of its mean
+    position and ``tolerance_deg`` [deg] of its mean yaw.
     touch_model: ``isolation`` (the likelihood of the isolated point and normal
     alone, as above) or ``manifold`` (``wbloc.sensing.manifold``: the centre a
     radius off the robot's surface at the touch's configuration, the ball's
@@ -474,6 +478,7 @@ class BeliefConfig(Config):
     repeat_m: float | None = bounded(None, gt=0, le=0.1)
     particles: int = bounded(4000, ge=100, le=200_000)
     tolerance_m: float = bounded(0.005, gt=0, le=0.1)
+    tolerance_deg: float = bounded(5.0, gt=0, le=90)
     min_effective: int = bounded(0, ge=0, le=200_000)
     claim_level: float = bounded(0.95, ge=0.5, lt=1)
     update_every: int = bounded(5, ge=1, le=1000)
@@ -869,10 +874,11 @@ class Scenario(Config):
         if self.kind != "localization":
             raise ScenarioError("a hidden object needs kind = 'localization'", "object")
         tracking = [i for i, v in enumerate(self.variants) if self.tracks_belief(v)]
-        if tracking:
-            raise ScenarioError("the belief localizes a ball: a belief over an object's pose is not built yet "
-                                "(hide a [ball], or drop the belief)", f"variants[{tracking[0]}].target"
-                                if self.variants[tracking[0]].target == "belief" else "belief.track")
+        if tracking and not o.resting:
+            raise ScenarioError("the belief over an object's pose holds a resting object (its position and yaw "
+                                "on its support): set object.resting = true, or drop the belief",
+                                f"variants[{tracking[0]}].target" if self.variants[tracking[0]].target == "belief"
+                                else "belief.track")
         half = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents
         extents = [u - lo for lo, u in zip(box.lower, box.upper)]
         # drawn upright: its footprint's diagonal within the box's floor; free: its bounding ball within the box

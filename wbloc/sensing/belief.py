@@ -43,7 +43,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from wbloc.hedac.grid import Box, Grid
-from wbloc.portable import (cholesky3, cos, distance, exp, log, matmul, norm, sin, solve_lower3,
+from wbloc.portable import (cholesky3, cos, distance, dot, exp, log, matmul, norm, sin, solve_lower3,
                             weighted_sum)
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.isolation import SurfacePoints, surface_points
@@ -342,6 +342,21 @@ def check_radius(radius: float, cell: float, reach: float = REACH_M, spacing: fl
                          f"than {noticed + 0.5 * math.sqrt(3.0) * (spacing + cell):.3f} m)")
 
 
+def variance_reduction(cov: np.ndarray, u: np.ndarray, noise: float) -> float:
+    """The expected fall of the trace of a belief's covariance ``cov`` (3, 3) [m^2] from one measurement
+    of u . c with error std ``noise`` [m] (linear-Gaussian: |cov u|^2 / (u^T cov u + noise^2))."""
+    cu = matmul(cov, u)
+    return float(dot(cu, cu) / (dot(u, cu) + noise**2))
+
+
+def nearest_surface(model: Panda, surface: SurfacePoints, q: np.ndarray, link: int, target: np.ndarray) -> np.ndarray:
+    """The surface sample of ``link`` (its frame) nearest ``target`` (3,) at configuration ``q``."""
+    on = np.flatnonzero(surface.link == link)
+    states = model.link_states(q, [link], np.zeros((1, 3)))
+    world = matmul(surface.local[on], states.rotation[0].T) + states.origin[0]
+    return surface.local[on[int(np.argmin(squared_length(world - target)))]].copy()
+
+
 def vmf_density(cos: np.ndarray, kappa: float) -> np.ndarray:
     """The von Mises-Fisher density on the unit sphere at directions whose cosine to the mean is ``cos``."""
     return kappa * exp(kappa * (cos - 1.0)) / (2.0 * math.pi * (1.0 - math.exp(-2.0 * kappa)))
@@ -569,12 +584,37 @@ class Belief:
     def nearest_surface(self, q: np.ndarray, link: int) -> np.ndarray | None:
         """On the contact manifold: the surface sample of ``link`` (its frame) nearest the belief's mean at
         configuration ``q``, where the ball is believed to touch it; None without surface samples."""
-        if self._surface is None:
-            return None
-        on = np.flatnonzero(self._surface.link == link)
-        states = self.model.link_states(q, [link], np.zeros((1, 3)))
-        world = matmul(self._surface.local[on], states.rotation[0].T) + states.origin[0]
-        return self._surface.local[on[int(np.argmin(squared_length(world - self.mean)))]].copy()
+        return None if self._surface is None else nearest_surface(self.model, self._surface, q, link, self.mean)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The particles for figures: ``particles`` (N, 4), centre and weight (none before the first touch)."""
+        return {"particles": np.column_stack([self.points, self.weights])} if self.particles else {}
+
+    def admits(self, start: np.ndarray) -> bool:
+        """Whether a probe may start at ``start`` (3,): anywhere (the workspace aside)."""
+        return True
+
+    def informative(self, floor: float) -> bool:
+        """Whether the belief has the variance (its covariance's trace at least ``floor`` [m^2]) to choose a
+        probe by what it teaches."""
+        cov = self.covariance
+        return bool(cov[0, 0] + cov[1, 1] + cov[2, 2] >= floor)
+
+    def probe_scores(self, centre: np.ndarray, stand: float, directions: Sequence[np.ndarray],
+                     noise: float) -> np.ndarray:
+        """Per direction u, the expected fall of the belief's variance from a touch coming in along -u at the
+        ``centre`` (:func:`variance_reduction`: the touch measures u . c with error ``noise`` [m])."""
+        cov = self.covariance
+        return np.array([variance_reduction(cov, u, noise) for u in directions])
+
+    def implied(self, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """The centre one touch alone implies: a radius out along the normal, in the prior box."""
+        return np.clip(point + self.radius * normal, self.prior_box.lower, self.prior_box.upper)
+
+    @property
+    def outer(self) -> float:
+        """The radius the probes stand off from (the ball's)."""
+        return self.radius
 
     def new_look(self) -> None:
         """On the contact manifold, with particles: free space from now on is a new look (a probe that went
