@@ -193,6 +193,11 @@ def test_a_shelf_belief_trial_localizes_the_box_and_records_its_pose_against_the
     assert record.estimate_error_m == pytest.approx(np.linalg.norm(np.subtract(record.estimate, record.ball_position)))
     assert 0.0 <= record.truth_level <= 1.0 and record.credible_angle_deg is not None
     assert record.belief["poses"].shape == (belief.n_particles, 4)
+    from wbloc.batch.figures import scene_views
+    figure = scene_views(s, [record])
+    drawn = [p for ax in figure.axes for p in ax.patches if p.get_edgecolor()[:3] == (1.0, 0.4980392156862745,
+                                                                                     0.054901960784313725)]
+    assert len(drawn) == 2  # the belief's final pose, from above and from the side
 
 
 def test_the_entropy_falls_from_the_priors_volume_as_touches_come(model) -> None:
@@ -223,3 +228,17 @@ def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size) -> No
             solid = Shape(kind, size, (x, y, 0.2), (0.0, 0.0, yaw))
             inside = np.flatnonzero(signed_distance(solid, origin + steps[:, None] * direction) <= 0)
             assert t == pytest.approx(steps[inside[0]] if len(inside) else 0.3, abs=2e-5)
+
+
+def test_the_occupancy_is_every_particles_footprint_spread_on_the_grid(model) -> None:
+    from wbloc.sensing.belief import spread_ball
+    belief = make_belief(model, "cylinder", (0.035, 0.12))
+    grid = belief.grid
+    index = np.clip(np.floor((belief.points - np.array(grid.lower)) / grid.cell).astype(np.int64), 0,
+                    np.array(grid.shape) - 1)
+    each = np.zeros(grid.shape)
+    spread_ball(np.ascontiguousarray(index), belief.weights, belief._footprint, each)
+    occupancy = belief.occupancy()
+    assert np.allclose(occupancy, each, rtol=0, atol=1e-15) and occupancy.sum() == pytest.approx(len(belief._footprint))
+    z = grid.lower[2] + grid.cell * (np.flatnonzero(occupancy.sum(axis=(0, 1)))[[0, -1]] + 0.5)
+    assert z[0] >= 0.12 and z[1] <= 0.12 + 0.12 + grid.cell  # on the support, no higher than the can

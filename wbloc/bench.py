@@ -241,12 +241,14 @@ class _Timed:
         return result
 
 
-#: The variant whose HEDAC target is the belief, timed beside the default one.
-BELIEF_VARIANT = "links5-7-belief"
+#: The variant whose HEDAC target is the belief, timed beside the default one; the scenario whose belief variant
+#: keeps a belief over an object's pose (timed before its first touch: the object out of reach).
+BELIEF_VARIANT, POSE_SCENARIO = "links5-7-belief", "table.toml"
 
 
-def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
-    """Robot time over wall time of one headless localization trial of the default scenario.
+def realtime_factor(robot_seconds: float, variant: str = "links5-7", scenario: str = "localization.toml") -> dict:
+    """Robot time over wall time of one headless localization trial of ``scenario`` (a bundled file; by default
+    the default scenario).
 
     The ball is out of reach so the run lasts ``robot_seconds``: the scenario's
     detector (the momentum observer on the simulated joint sensors) and the
@@ -264,7 +266,7 @@ def realtime_factor(robot_seconds: float, variant: str = "links5-7") -> dict:
     """
     from wbloc.experiments.localization import LocalizationTrial, explore
 
-    s = load_scenario(SCENARIO_DIR / "localization.toml")
+    s = load_scenario(SCENARIO_DIR / scenario)
     s = replace(s, world=replace(s.world, budget_s=robot_seconds))
     with LocalizationTrial(s, variant, 0, free_motion=True) as trial:
         explorer, detector = trial.policy, trial.detector
@@ -364,10 +366,12 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
     threads = set_threads(threads)
     runs: dict[int | str, list[dict]] = {n: [] for n in sorted({1, threads})}
     runs[BELIEF_VARIANT] = []
+    runs[POSE_SCENARIO] = []
     for _ in range(repeats):
         for n, done in runs.items():
-            set_threads(1 if n == BELIEF_VARIANT else n)
-            done.append(realtime_factor(robot_seconds, BELIEF_VARIANT if n == BELIEF_VARIANT else "links5-7"))
+            set_threads(1 if isinstance(n, str) else n)
+            done.append(realtime_factor(robot_seconds, "links5-7" if isinstance(n, int) else BELIEF_VARIANT,
+                                        POSE_SCENARIO if n == POSE_SCENARIO else "localization.toml"))
     set_threads(1)
     median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
     keys = ("realtime_factor", "floor_us_per_tick", "floor_realtime_factor", "ratio_to_floor",
@@ -376,7 +380,8 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
             "meter_us_per_tick")
     return {**median[threads], "threads": threads, "repeats": repeats,
             "single_thread": {k: median[1][k] for k in keys},
-            "belief_single_thread": {k: median[BELIEF_VARIANT][k] for k in keys}}
+            "belief_single_thread": {k: median[BELIEF_VARIANT][k] for k in keys},
+            "pose_belief_single_thread": {k: median[POSE_SCENARIO][k] for k in keys}}
 
 
 #: Seconds a process with the compiled kernels cached may take to its first trial.
@@ -481,6 +486,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {BELIEF_VARIANT}, 1 thread: {b['realtime_factor']:.1f}x real time, the belief "
               f"{b['belief_us_per_tick']:.0f} us per tick"
               + (f" ({beside:.0f} us tracked beside links5-7)" if beside is not None else ""))
+        p = r["pose_belief_single_thread"]
+        print(f"  {BELIEF_VARIANT} of {POSE_SCENARIO} (a belief over the can's pose), 1 thread: "
+              f"{p['realtime_factor']:.1f}x real time, the belief {p['belief_us_per_tick']:.0f} us per tick")
         if r["isolation_ms_per_detection"] is not None:
             print(f"  contact isolation, once per detection: {r['isolation_ms_per_detection']:.1f} ms")
         return 0

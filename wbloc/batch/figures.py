@@ -348,7 +348,9 @@ def _outline(shape: Shape, u: int, v: int) -> np.ndarray:
 @_styled
 def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
     """The scene from above and from the side: the known obstacles, the target box, the hidden object's
-    centre in each trial (o) and the robot's first touch on it (x: on the object by the simulator, grey: not)."""
+    centre in each trial (o) and the robot's first touch on it (x: on the object by the simulator, grey: not);
+    with a belief over an object's pose, the object where the belief put it at the end (an outline; a line to
+    the true centre)."""
     from matplotlib.patches import Polygon, Rectangle
 
     obstacles = scenario.obstacle_shapes()
@@ -357,6 +359,8 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
     axes = fig.subplots(1, 2)
     centres = np.array([r.ball_position for r in records if hasattr(r, "ball_position")]).reshape(-1, 3)
     touched = [r for r in records if getattr(r, "contact_point", None) is not None]
+    believed = [r for r in records if getattr(r, "estimate_rpy", None) is not None and r.estimate is not None] \
+        if scenario.object is not None else []
     for ax, (u, v), title in zip(axes, ((0, 1), (0, 2)), ("from above", "from the side (looking along +y)")):
         for shape in obstacles:
             ax.add_patch(Polygon(_outline(shape, u, v), closed=True, facecolor=(0.55, 0.45, 0.35, 0.35),
@@ -368,6 +372,11 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
             on = r.true_body is not None
             ax.scatter(r.contact_point[u], r.contact_point[v], s=12, marker="x",
                        color="tab:green" if on else "0.5", lw=0.8)
+        for r in believed:
+            ax.add_patch(Polygon(_outline(scenario.object.solid(r.estimate, r.estimate_rpy), u, v), closed=True,
+                                 fill=False, edgecolor="tab:orange", lw=0.6))
+            ax.plot([r.estimate[u], r.ball_position[u]], [r.estimate[v], r.ball_position[v]], color="tab:orange",
+                    lw=0.6)
         ax.scatter([scenario.robot.base[u]], [scenario.robot.base[v]], s=40, marker="s", color="0.2")
         ax.set_aspect("equal")
         ax.autoscale_view()
@@ -380,6 +389,8 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
              Line2D([], [], ls="", marker="x", color="0.5", label="first touch, not on it"),
              Line2D([], [], ls="--", color="tab:red", label="target box"),
              Line2D([], [], ls="", marker="s", color="0.2", label="the robot's base")]
+    if believed:
+        marks.append(Line2D([], [], color="tab:orange", label="the belief's final pose (to the true centre)"))
     fig.legend(handles=marks, loc="outside lower center", ncol=3, frameon=False, fontsize=7)
     return fig
 

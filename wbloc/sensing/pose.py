@@ -87,9 +87,9 @@ def _object_points(x, y, c, s, z0, local, out):
 
 
 @_jit
-def _cells_held(x, y, c, s, z0, local, free, blocked, first, cell, dims):
+def _cells_held(x, y, c, s, z0, local, free, blocked, first, cell, dims, free_only=False):
     """Whether the object at the pose holds a point in a free cell (1), in a known obstacle's cell (2, which
-    wins), or in neither (0)."""
+    wins), or in neither (0); ``free_only``: the first free cell answers (for a pose known clear of obstacles)."""
     hit = 0
     for m in range(local.shape[0]):
         wx = x + c * local[m, 0] - s * local[m, 1]
@@ -104,6 +104,8 @@ def _cells_held(x, y, c, s, z0, local, free, blocked, first, cell, dims):
         if blocked[index]:
             return 2
         if free[index]:
+            if free_only:
+                return 1
             hit = 1
     return hit
 
@@ -199,7 +201,7 @@ def lower_held(poses, weights, lowered, z0, local, free, blocked, first, cell, d
                 poses[p, 1] - reach > hi[1]:
             continue
         c, s = math.cos(poses[p, 2]), math.sin(poses[p, 2])
-        if _cells_held(poses[p, 0], poses[p, 1], c, s, z0, local, free, blocked, first, cell, dims) == 1:
+        if _cells_held(poses[p, 0], poses[p, 1], c, s, z0, local, free, blocked, first, cell, dims, True) == 1:
             lowered[p] = True
             removed += weights[p] * (1.0 - factor)
             weights[p] *= factor
@@ -813,7 +815,10 @@ class PoseBelief:
         out = np.zeros(grid.shape)
         index = np.floor((self.points - np.array(grid.lower)) / grid.cell).astype(np.int64)
         index = np.clip(index, 0, np.array(grid.shape) - 1)
-        spread_ball(np.ascontiguousarray(index), self.weights, self._footprint, out)
+        cells, which = np.unique(np.ravel_multi_index(index.T, grid.shape), return_inverse=True)
+        held = np.bincount(which.ravel(), self.weights)  # each cell's weight, then spread once per cell
+        spread_ball(np.ascontiguousarray(np.stack(np.unravel_index(cells, grid.shape), axis=1)), held,
+                    self._footprint, out)
         return out
 
     def arrays(self) -> dict[str, np.ndarray]:
