@@ -148,9 +148,13 @@ def test_free_cells_lie_inside_the_links_and_lower_the_poses_that_hold_them(mode
     depth = robot_distance(centres, states.rotation, states.origin, d.values, d.offset, d.shape, d.lower,
                            d.spacing, d.reach)
     assert depth.max() <= -(0.003 + 0.5 * math.sqrt(3) * VOXEL_M) + 0.0015  # a whole cell pressed in
-    held = np.array([np.isin(np.ravel_multi_index(np.clip(np.floor(
-        (belief._local @ rpy_matrix((0, 0, yaw)).T + [x, y, belief.z0] - belief._first) / VOXEL_M + 0.5).astype(int),
-        0, belief._dims - 1).T, belief._dims), free).any() for x, y, yaw in belief.poses])
+    def holds(x: float, y: float, yaw: float) -> bool:
+        index = np.floor((belief._local @ rpy_matrix((0, 0, yaw)).T + [x, y, belief.z0] - belief._first) / VOXEL_M
+                         + 0.5).astype(int)
+        inside = np.all((index >= 0) & (index < belief._dims), axis=1)
+        return bool(np.isin(np.ravel_multi_index(index[inside].T, belief._dims), free).any())
+
+    held = np.array([holds(*pose) for pose in belief.poses])
     assert held.any() and np.array_equal(held, belief._lowered)
     assert belief.mass_swept == pytest.approx(0.95 * held.mean(), rel=1e-9)
 
@@ -190,7 +194,8 @@ def test_a_shelf_belief_trial_localizes_the_box_and_records_its_pose_against_the
     assert record.within_tolerance == (record.estimate_error_m <= 0.005 and record.angle_error_deg <= 5.0)
     assert record.estimate is not None and record.estimate[2] == pytest.approx(belief.z0)
     assert record.estimate_rpy is not None and record.angle_error_deg is not None
-    assert record.estimate_error_m == pytest.approx(np.linalg.norm(np.subtract(record.estimate, record.ball_position)))
+    # scored on the support's plane (the simulator lifts the object 1 mm off it)
+    assert record.estimate_error_m == pytest.approx(np.linalg.norm(np.subtract(record.estimate, record.ball_position)[:2]))
     assert 0.0 <= record.truth_level <= 1.0 and record.credible_angle_deg is not None
     assert record.belief["poses"].shape == (belief.n_particles, 4)
     from wbloc.batch.figures import scene_views
@@ -242,3 +247,15 @@ def test_the_occupancy_is_every_particles_footprint_spread_on_the_grid(model) ->
     assert np.allclose(occupancy, each, rtol=0, atol=1e-15) and occupancy.sum() == pytest.approx(len(belief._footprint))
     z = grid.lower[2] + grid.cell * (np.flatnonzero(occupancy.sum(axis=(0, 1)))[[0, -1]] + 0.5)
     assert z[0] >= 0.12 and z[1] <= 0.12 + 0.12 + grid.cell  # on the support, no higher than the can
+
+
+def test_a_resampling_between_free_space_tests_lowers_the_cells_freed_since_first(model) -> None:
+    belief = make_belief(model, particles=4000)
+    for _ in range(3):  # fewer ticks than a test of the particles waits for
+        belief.carve(Q_LOW)
+    assert belief._free.any() and not belief._seen.any() and not belief._lowered.any()
+    held = belief.log_posterior(belief.poses)[1].mean()
+    belief.move()
+    assert np.array_equal(belief._seen, belief._free)
+    after = belief.log_posterior(belief.poses)[1].mean()
+    assert held > 0.05 and after < 0.2 * held  # resampled by weights lowered by miss_probability (0.05)

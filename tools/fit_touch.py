@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 from wbloc.experiments import SCENARIO_DIR, builders  # noqa: E402
 from wbloc.experiments.localization import LocalizationTrial, explore  # noqa: E402
 from wbloc.experiments.scenario import load_scenario  # noqa: E402
+from wbloc.portable import distance  # noqa: E402
 from wbloc.robots.panda import N_LINKS  # noqa: E402
 from wbloc.sensing.belief import robot_distance  # noqa: E402
 from wbloc.sensing.manifold import MANIFOLD_REACH_M  # noqa: E402
@@ -83,7 +84,7 @@ def _pose_touches(t: LocalizationTrial, trial: int) -> list[dict]:
             gap, at = touch_contact(kind, size, rotation, position, patch, 0, len(patch), belief.outer + NEAR_M)
             if at >= 0:
                 rows.append({"trial": trial, "first": held == 0, "off": float(gap),
-                             "along": float(np.linalg.norm(patch[at] - touch.point))})
+                             "along": distance(patch[at], touch.point)})
         return out
 
     tracker.on_touch = seen

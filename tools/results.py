@@ -308,8 +308,10 @@ def belief_table(results: Path, name: str = "belief") -> str:
 
 def pose_table(results: Path) -> str:
     """Localizing a resting object's pose on the table and the shelf: the belief variants' claims and errors."""
-    rows = ["| scenario | variant | first touch, KM median [95 %] | localized to 5 mm / 5 deg | time to localize, KM "
-            "median [95 %] | touches | centre error mm (p90) | yaw error deg (p90) | of the localized: coverage at "
+    first = _load(results, "table")
+    rows = ["| scenario | variant | first touch, KM median [95 %] | localized to "
+            f"{first['belief_tolerance_m'] * 1000:g} mm / {first['belief_tolerance_deg']:g} deg | time to localize, "
+            "KM median [95 %] | touches | centre error mm (p90) | yaw error deg (p90) | of the localized: coverage at "
             "50 / 80 / 90 / 95 % | wrong [95 %] |", "|" + "---|" * 10]
     for name in ("table", "shelf"):
         s = _load(results, name)

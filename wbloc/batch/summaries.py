@@ -102,7 +102,8 @@ def localization_summary(scenario: Scenario, records: list[Record]) -> dict:
     budget = scenario.world.budget_s
     out: dict = {"scenario": scenario.name, "kind": scenario.kind, "budget_s": budget,
                  "detector": scenario.detector.kind, "tolerance_m": scenario.ball.tolerance,
-                 "belief_tolerance_m": scenario.belief.tolerance_m, "confidence": stats.CONFIDENCE,
+                 "belief_tolerance_m": scenario.belief.tolerance_m,
+                 "belief_tolerance_deg": scenario.belief.tolerance_deg, "confidence": stats.CONFIDENCE,
                  "intervals": {"km_median": stats.KM_MEDIAN_INTERVAL, "of_found": "percentile bootstrap",
                                "success_rate": "Wilson score"}, "variants": {}}
     groups = {}
@@ -136,7 +137,7 @@ COVERAGE_LEVELS = (0.5, 0.8, 0.9, 0.95)
 
 def _belief_summary(rows: list[LocalizationRecord], budget: float, seed: int, tolerance: float,
                     tolerance_deg: float) -> dict:
-    """With a belief over the ball's centre: time to localize (the Kaplan-Meier median and its interval,
+    """With a belief (over the ball's centre, or an object's pose): time to localize (the Kaplan-Meier median and its interval,
     the rest censored at the budget; the median over localized trials and its CI), touches, time from the
     first touch to localized, calibration (the truth inside the 95 % credible region), prior mass removed by
     free space before the first touch; over the localized trials, the coverage at each of COVERAGE_LEVELS

@@ -24,7 +24,7 @@ from wbloc.experiments.scenario import BeliefConfig, Scenario
 from wbloc.experiments.seeds import Stream, start_rng, trial_seed, trial_stream
 from wbloc.hedac import HeatField, Policy, PolicyFactory
 from wbloc.hedac.grid import Box
-from wbloc.portable import cos, distance, matmul, norm, sin, solve_spd3
+from wbloc.portable import cos, distance, dot, matmul, norm, sin, solve_spd3
 from wbloc.robots import Panda
 from wbloc.sensing import ContactMonitor, MomentumObserver, perturbed
 from wbloc.sensing.belief import Belief
@@ -363,17 +363,16 @@ class BeliefTracker:
         """Whether the belief localizes the ball; if not, :attr:`_spread` records whether it is too spread
         to probe around its mean."""
         belief, config = self.belief, self.config
-        levels = (config.claim_level, PROBE_LEVEL)
-        localized, half = belief.credible_radii(levels)
+        localized = belief.credible_radius(config.claim_level)
         while self._rejuvenations < REJUVENATIONS:
             if localized > config.tolerance_m or belief.effective_samples >= config.min_effective:
                 break
             belief.rejuvenate()
             self._rejuvenations += 1
-            localized, half = belief.credible_radii(levels)
+            localized = belief.credible_radius(config.claim_level)
         if localized <= config.tolerance_m and belief.effective_samples >= config.min_effective:
             return True
-        self._spread = half > self.config.probe_radius_m
+        self._spread = belief.spread_radius(PROBE_LEVEL) > self.config.probe_radius_m
         return False
 
     @property
@@ -423,18 +422,22 @@ class BeliefTracker:
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
-            if not self.belief.admits(start):
+            middle = u0 + u1  # the way round passes here (see the waypoints below)
+            middle = middle / norm(middle) if norm(middle) > 1e-6 else u1
+            if not (self.belief.admits(start) and self.belief.admits(centre + (stand + self.config.standoff_m) *
+                                                                      middle)):
                 continue
             reachable.append(u1)
             # information rule: not near a probe given up (the spread rule moves on by itself: it was tried)
-            open_.append(not informed or all(float(u1 @ b) <= BLOCKED_COS for b in self._blocked))
+            open_.append(not informed or all(dot(u1, b) <= BLOCKED_COS for b in self._blocked))
         if any(open_):
             reachable = [u for u, o in zip(reachable, open_) if o]
         else:  # every direction given up: all of them again
             self._blocked.clear()
         # the expected fall of the belief's variance from a touch coming in along each direction; or the farthest
         # (in angle) from every direction tried
-        scores = list(self.belief.probe_scores(centre, stand, reachable, self.belief.touch_scale)) if informed \
+        scores = list(self.belief.probe_scores(centre, stand, reachable, self.belief.touch_scale,
+                                               stand - radius + PROBE_PAST_M)) if informed \
             else [-np.max(matmul(tried, u1)) for u1 in reachable]
         best = None
         if reachable:
@@ -686,9 +689,11 @@ class LocalizationTrial:
         localizing = tracker is not None and tracker.localize and tracker.touches
         if localizing:
             estimate = belief.mean
-        error = distance(estimate, self.centre) if estimate is not None else None
-        # an object's pose: its yaw beside the centre (scored over the object's symmetry)
         pose = isinstance(belief, PoseBelief) and bool(tracker.touches)
+        # an object's pose: its centre on the support (the 1 mm the simulator lifts it aside) and its yaw (scored
+        # over the object's symmetry)
+        error = None if estimate is None else distance(estimate[:2], self.centre[:2]) if pose else \
+            distance(estimate, self.centre)
         truth = (self.centre, self.solid.rpy[2]) if isinstance(belief, PoseBelief) else (self.centre,)
         angle_error = belief.angle_error_deg(truth[-1]) if pose and localizing else None
         tolerance = scenario.belief.tolerance_m if self.solid is not None else scenario.ball.tolerance

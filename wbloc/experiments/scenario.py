@@ -879,6 +879,9 @@ class Scenario(Config):
                                 "on its support): set object.resting = true, or drop the belief",
                                 f"variants[{tracking[0]}].target" if self.variants[tracking[0]].target == "belief"
                                 else "belief.track")
+        if tracking and self.belief.point_dof is None:
+            raise ScenarioError("needed by a belief over an object's pose (where on the robot a touch is: a "
+                                "bivariate t)", "belief.point_dof")
         half = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents
         extents = [u - lo for lo, u in zip(box.lower, box.upper)]
         # drawn upright: its footprint's diagonal within the box's floor; free: its bounding ball within the box

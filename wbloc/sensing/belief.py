@@ -590,9 +590,13 @@ class Belief:
         """The particles for figures: ``particles`` (N, 4), centre and weight (none before the first touch)."""
         return {"particles": np.column_stack([self.points, self.weights])} if self.particles else {}
 
-    def admits(self, start: np.ndarray) -> bool:
-        """Whether a probe may start at ``start`` (3,): anywhere (the workspace aside)."""
+    def admits(self, point: np.ndarray) -> bool:
+        """Whether a probe's way may pass through ``point`` (3,): anywhere (the workspace aside)."""
         return True
+
+    def spread_radius(self, level: float) -> float:
+        """The radius about the mean that holds ``level`` of the belief [m]: :meth:`credible_radius`."""
+        return self.credible_radius(level)
 
     def informative(self, floor: float) -> bool:
         """Whether the belief has the variance (its covariance's trace at least ``floor`` [m^2]) to choose a
@@ -600,10 +604,11 @@ class Belief:
         cov = self.covariance
         return bool(cov[0, 0] + cov[1, 1] + cov[2, 2] >= floor)
 
-    def probe_scores(self, centre: np.ndarray, stand: float, directions: Sequence[np.ndarray],
-                     noise: float) -> np.ndarray:
+    def probe_scores(self, centre: np.ndarray, stand: float, directions: Sequence[np.ndarray], noise: float,
+                     travel: float) -> np.ndarray:
         """Per direction u, the expected fall of the belief's variance from a touch coming in along -u at the
-        ``centre`` (:func:`variance_reduction`: the touch measures u . c with error ``noise`` [m])."""
+        ``centre`` (:func:`variance_reduction`: the touch measures u . c with error ``noise`` [m]; where the
+        probe starts and how far it goes do not enter)."""
         cov = self.covariance
         return np.array([variance_reduction(cov, u, noise) for u in directions])
 

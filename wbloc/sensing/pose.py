@@ -46,6 +46,7 @@ from wbloc.portable import cholesky3, cos, exp, log, matmul, norm, sin, solve_lo
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.belief import (NOTICED_M, REDRAW_GAP, REDRAW_HELD, SHELLS, LinkDistances, carve_grid,
                                   nearest_surface, spread_ball)
+from wbloc.sensing.clearance import OBSTACLE_SAFETY_M
 from wbloc.sensing.isolation import SurfacePoints
 from wbloc.sensing.manifold import ManifoldModel, squared_length
 from wbloc.shapes import Shape, packed, scene_distance, shape_distance
@@ -69,7 +70,8 @@ GAUSS_INFLATE, YAW_FLOOR_RAD = 4.0, math.radians(1.0)
 #: most), halved after a step that accepted under ACCEPT_LOW of the moves, grown by half over ACCEPT_HIGH.
 MOVES, MOVE_SCALE, ACCEPT_LOW, ACCEPT_HIGH = 6, 0.5, 0.15, 0.4
 #: A touch's draws take their yaw uniformly, or with this chance about the belief's (its mean, or a quarter turn
-#: from it: a box's faces swapped), with the belief's yaw std doubled, at least YAW_DRAW_FLOOR_RAD.
+#: from it: a box's faces swapped), with the belief's yaw std doubled, at least YAW_DRAW_FLOOR_RAD and at most a
+#: quarter period.
 YAW_FROM_BELIEF, YAW_DRAW_FLOOR_RAD = 0.5, math.radians(3.0)
 #: The yaw's bins of the belief's entropy [rad].
 ENTROPY_YAW_RAD = math.radians(20.0)
@@ -249,6 +251,9 @@ def ray_hits(poses, kind, size, z0, origin, direction, reach):
             if near <= far:
                 out[p] = near
             continue
+        if o[0] * o[0] + o[1] * o[1] <= size[0] * size[0] and abs(o[2]) <= size[1]:  # starts inside it
+            out[p] = 0.0
+            continue
         best = reach  # the cylinder: its side, then its caps
         a = d[0] * d[0] + d[1] * d[1]
         if a > 1e-12:
@@ -292,8 +297,8 @@ def object_surface(solid: Shape, spacing: float = SURFACE_M) -> np.ndarray:
     parts = []
     if solid.kind == "cylinder":
         r = half[0]
-        phi = 2.0 * math.pi * np.arange(max(8, int(math.ceil(2 * math.pi * r / spacing)))) / \
-            max(8, int(math.ceil(2 * math.pi * r / spacing)))
+        around = max(8, int(math.ceil(2 * math.pi * r / spacing)))
+        phi = 2.0 * math.pi * np.arange(around) / around
         ring = np.stack([r * cos(phi), r * sin(phi)], axis=1)
         parts += [np.column_stack([np.repeat(ring, len(heights), axis=0), np.tile(heights, len(ring))])]
         disc = np.stack(np.meshgrid(steps(2 * r), steps(2 * r), indexing="ij"), axis=-1).reshape(-1, 2)
@@ -371,7 +376,7 @@ class PoseBelief:
         self._across = across
         self._scratch = np.ones(len(centres))
         self._far = tuple(np.full(int(n), 0.5 * VOXEL_M) for n in self._dims)
-        #: A cell is free when its centre lies this deep in a link, less its centre-to-corner distance
+        #: A cell is free when its centre lies this deep in a link, plus its centre-to-corner distance
         #: (the nearest node's distance is within half a node's diagonal, and an upper bound by a quarter node).
         self._limit = -(noticed + (0.5 * math.sqrt(3.0) + 0.25) * distances.spacing)
         #: Evidence: the isolated (point, normal) of each distinct touch, and the robot's patch about it.
@@ -382,8 +387,6 @@ class PoseBelief:
         self.cells = np.empty((0, 3))
         self.mass_swept = 0.0
         self._ticks, self._carves, self._drawn_at, self._held = 0, 0, 0, 1.0
-        #: The last resample-move's Metropolis acceptance rate.
-        self.acceptance: float | None = None
         self._links = list(range(1, N_LINKS + 1))
         self.poses, self.weights, self._lowered = self._prior_draws(particles)
         cells = grid.cell
@@ -441,15 +444,9 @@ class PoseBelief:
         self._ticks += 1
         if self._ticks % CHECK_EVERY:
             return 0.0
-        lo, hi = fresh_bounds(self._free, self._seen, self._first, VOXEL_M, self._dims)
-        if np.any(lo > hi):
+        removed = self._lower_fresh()
+        if removed is None:
             return 0.0
-        removed = lower_held(self.poses, self.weights, self._lowered, self.z0, self._local, self._free,
-                             self._blocked, self._first, VOXEL_M, self._dims, self.miss_probability, lo, hi,
-                             self._across)
-        total = float(self.weights.sum())
-        if total > 0:
-            self.weights /= total
         if not self.evidence:
             self.mass_swept += removed * (1.0 - self.mass_swept)
             return removed
@@ -457,6 +454,20 @@ class PoseBelief:
         self._held *= 1.0 - removed
         if self._held < REDRAW_HELD and self._carves - self._drawn_at >= REDRAW_GAP // CHECK_EVERY:
             self._redraw()
+        return removed
+
+    def _lower_fresh(self) -> float | None:
+        """The particles holding a cell freed since the last call lowered (weights renormalised); the weight
+        removed, or None if no cell was freed."""
+        lo, hi = fresh_bounds(self._free, self._seen, self._first, VOXEL_M, self._dims)
+        if np.any(lo > hi):
+            return None
+        removed = lower_held(self.poses, self.weights, self._lowered, self.z0, self._local, self._free,
+                             self._blocked, self._first, VOXEL_M, self._dims, self.miss_probability, lo, hi,
+                             self._across)
+        total = float(self.weights.sum())
+        if total > 0:
+            self.weights /= total
         return removed
 
     def touch(self, point: np.ndarray, normal: np.ndarray, q: np.ndarray | None = None) -> bool:
@@ -515,8 +526,8 @@ class PoseBelief:
         log_post, swept = self.log_posterior(poses)
         log_w = log_post - log(np.maximum(density, 1e-300))
         finite = np.isfinite(log_w)
-        if not finite.any():  # nothing possible: keep the particles as they are
-            return
+        if not finite.any():  # no draw is possible (the prior's share makes this all but impossible): keep the
+            return  # particles; the touch stays in the evidence, weighing on the next draw
         weights = np.zeros(len(poses))
         weights[finite] = exp(log_w[finite] - log_w[finite].max())
         self.poses, self.weights, self._lowered = poses, weights / weights.sum(), swept
@@ -615,8 +626,11 @@ class PoseBelief:
         return out / ((2.0 * math.pi) ** 1.5 * float(np.prod(np.diag(chol))))
 
     def move(self) -> None:
-        """Resample-move: the particles resampled by weight (systematic), then MOVES Metropolis steps of the
-        posterior, a Gaussian random walk of MOVE_SCALE times the belief's spread (its covariance's factor)."""
+        """Resample-move: the particles (lowered first for the cells freed since the last test) resampled by
+        weight (systematic), then MOVES Metropolis steps of the posterior, a Gaussian random walk of at most
+        MOVE_SCALE times the belief's spread (its covariance's factor), its scale adapted to each step's
+        acceptance; then, for a box of unequal sides, a quarter turn (:meth:`_quarter_turns`)."""
+        self._lower_fresh()
         n = self.n_particles
         positions = (self.rng.random() + np.arange(n)) / n
         cumulative = np.cumsum(self.weights)
@@ -625,7 +639,7 @@ class PoseBelief:
         log_post, swept = self.log_posterior(poses)
         self.poses, self.weights = poses, np.full(n, 1.0 / n)
         _, chol = self._gaussian(1.0)
-        scale, accepted = MOVE_SCALE, 0
+        scale = MOVE_SCALE
         for _ in range(MOVES):
             proposal = poses + matmul(self.rng.standard_normal((n, 3)), scale * chol.T)
             proposal[:, 2] = wrap(proposal[:, 2], self.period) if self.period else 0.0
@@ -635,7 +649,6 @@ class PoseBelief:
                 take = log(self.rng.random(n)) < new - log_post
             poses[take], log_post[take], swept[take] = proposal[take], new[take], new_swept[take]
             rate = np.count_nonzero(take) / n
-            accepted += int(np.count_nonzero(take))
             # the next step's scale from this one's acceptance (the population's, as SMC samplers adapt)
             scale *= 0.5 if rate < ACCEPT_LOW else min(1.5, MOVE_SCALE / scale) if rate > ACCEPT_HIGH else 1.0
         if self._flip:  # a quarter turn, the faces swapped: the belief's two modes on a box's touched faces
@@ -645,7 +658,6 @@ class PoseBelief:
                 take = log(self.rng.random(n)) < new - log_post
             poses[take], swept[take] = proposal[take], new_swept[take]
         self.poses, self._lowered = poses, swept
-        self.acceptance = accepted / (MOVES * n)
 
     def _quarter_turns(self, poses: np.ndarray) -> np.ndarray:
         """Each pose turned a quarter about its centre, the centre then moved by (a e_x + b e_y) (hx - hy), a and
@@ -776,27 +788,33 @@ class PoseBelief:
         """Always (a probe's choice weighs the yaw too, however small the centre's variance)."""
         return True
 
-    def probe_scores(self, centre: np.ndarray, stand: float, directions: Sequence[np.ndarray],
-                     noise: float) -> np.ndarray:
+    def probe_scores(self, centre: np.ndarray, stand: float, directions: Sequence[np.ndarray], noise: float,
+                     travel: float) -> np.ndarray:
         """Per direction u, the expected fall of the belief's variance (the pose in tolerance units: x and y over
-        tolerance_m, the yaw over tolerance_rad) from a touch coming in along -u from ``stand`` off ``centre``:
-        the touch measures how far along the way the object is met (a ray cast at every particle), and with a
-        linear-Gaussian model of it (error ``noise`` [m]) the fall is |cov(pose, t)|^2 / (var t + noise^2)."""
+        tolerance_m, the yaw over tolerance_rad) from a touch coming in along -u from ``stand`` off ``centre``,
+        ``travel`` [m] at most: the touch measures how far along the way the object is met (a ray cast at every
+        particle; ``travel`` if not), and with a linear-Gaussian model of it (error ``noise`` [m]) the fall is
+        |cov(pose, t)|^2 / (var t + noise^2)."""
         pose = self.pose
         scaled = self._offsets(self.poses, pose) / np.array([self.tolerance_m, self.tolerance_m, self.tolerance_rad])
         w = self.weights / self.weights.sum()
         out = []
         for u in directions:
             t = ray_hits(self.poses, self._kind, self._size, self.z0, np.ascontiguousarray(centre + stand * u),
-                         np.ascontiguousarray(-u), 2.0 * stand)
+                         np.ascontiguousarray(-u), travel)
             dt = t - float(weighted_sum(w, t))
             cross = weighted_sum(w, scaled * dt[:, None])
             out.append(float(np.sum(cross * cross)) / (float(weighted_sum(w, dt * dt)) + noise**2))
         return np.array(out)
 
-    def admits(self, start: np.ndarray) -> bool:
-        """Whether a probe may start at ``start`` (3,): above the support by the robot's margin and a cell."""
-        return bool(start[2] >= self.support_z + 0.02 + self.grid.cell)
+    def admits(self, point: np.ndarray) -> bool:
+        """Whether a probe's way may pass through ``point`` (3,): above the support by the robot's margin from
+        the known obstacles and a cell (never from below the support)."""
+        return bool(point[2] >= self.support_z + OBSTACLE_SAFETY_M + self.grid.cell)
+
+    def spread_radius(self, level: float) -> float:
+        """The radius about the mean centre that holds ``level`` of the belief [m] (the position's alone)."""
+        return self.position_radius(level)
 
     def implied(self, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
         """The centre one touch alone implies: the smallest half-width out along the normal, on the support."""
