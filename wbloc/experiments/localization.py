@@ -238,6 +238,12 @@ def probe_directions(u0: np.ndarray, angle: float, count: int = 8) -> np.ndarray
     return math.cos(angle) * u0 + math.sin(angle) * around
 
 
+def way_round(u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
+    """The unit direction a probe passes going round from ``u0`` to ``u1`` (their bisector; ``u1`` if opposite)."""
+    middle = u0 + u1
+    return middle / norm(middle) if norm(middle) > 1e-6 else u1
+
+
 class BeliefTracker:
     """The robot's belief over a trial (:class:`wbloc.sensing.Belief` over a ball's centre, or
     :class:`~wbloc.sensing.pose.PoseBelief` over a resting object's pose) and what it drives.
@@ -422,10 +428,8 @@ class BeliefTracker:
             if self.workspace is not None and not (np.all(start >= self.workspace.lower)
                                                    and np.all(start <= self.workspace.upper)):
                 continue
-            middle = u0 + u1  # the way round passes here (see the waypoints below)
-            middle = middle / norm(middle) if norm(middle) > 1e-6 else u1
             if not (self.belief.admits(start) and self.belief.admits(centre + (stand + self.config.standoff_m) *
-                                                                      middle)):
+                                                                      way_round(u0, u1))):
                 continue
             reachable.append(u1)
             # information rule: not near a probe given up (the spread rule moves on by itself: it was tried)
@@ -448,9 +452,8 @@ class BeliefTracker:
             best = u0
         self._tried.append(best * radius)
         self._heading, self._ended = best, False
-        middle = u0 + best
-        middle = middle / norm(middle) if norm(middle) > 1e-6 else best
-        waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * middle, centre + stand * best,
+        waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * way_round(u0, best),
+                     centre + stand * best,
                      centre + (radius - PROBE_PAST_M) * best]
         self._probe = Probe(link, local, waypoints, self.dt)
 

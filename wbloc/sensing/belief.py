@@ -342,6 +342,14 @@ def check_radius(radius: float, cell: float, reach: float = REACH_M, spacing: fl
                          f"than {noticed + 0.5 * math.sqrt(3.0) * (spacing + cell):.3f} m)")
 
 
+def weighted_quantiles(weights: np.ndarray, values: np.ndarray, levels: Sequence[float]) -> tuple[float, ...]:
+    """At each of ``levels``, the smallest of ``values`` whose weight and that of all smaller ones reach it
+    (``weights`` summing to 1)."""
+    order = np.argsort(values)
+    reached = np.searchsorted(np.cumsum(weights[order]), levels)
+    return tuple(float(values[order[min(r, len(order) - 1)]]) for r in reached)
+
+
 def variance_reduction(cov: np.ndarray, u: np.ndarray, noise: float) -> float:
     """The expected fall of the trace of a belief's covariance ``cov`` (3, 3) [m^2] from one measurement
     of u . c with error std ``noise`` [m] (linear-Gaussian: |cov u|^2 / (u^T cov u + noise^2))."""
@@ -732,10 +740,7 @@ class Belief:
 
     def credible_radii(self, levels: tuple[float, ...]) -> tuple[float, ...]:
         """:meth:`credible_radius` at each of ``levels`` (one sort)."""
-        radii = np.linalg.norm(self.points - self.mean, axis=1)
-        order = np.argsort(radii)
-        reached = np.searchsorted(np.cumsum(self.weights[order]), levels)
-        return tuple(float(radii[order[min(r, len(order) - 1)]]) for r in reached)
+        return weighted_quantiles(self.weights, np.linalg.norm(self.points - self.mean, axis=1), levels)
 
     def entropy(self) -> float:
         """The belief's differential entropy on its cells [nats]: -sum_c W_c log(W_c / V_c), W_c the weight in

@@ -45,7 +45,7 @@ from wbloc.hedac.grid import Box, Grid
 from wbloc.portable import cholesky3, cos, exp, log, matmul, norm, sin, solve_lower3, weighted_sum
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.belief import (NOTICED_M, REDRAW_GAP, REDRAW_HELD, SHELLS, LinkDistances, carve_grid,
-                                  nearest_surface, spread_ball)
+                                  nearest_surface, spread_ball, weighted_quantiles)
 from wbloc.sensing.clearance import OBSTACLE_SAFETY_M
 from wbloc.sensing.isolation import SurfacePoints
 from wbloc.sensing.manifold import ManifoldModel, squared_length
@@ -77,15 +77,6 @@ YAW_FROM_BELIEF, YAW_DRAW_FLOOR_RAD = 0.5, math.radians(3.0)
 ENTROPY_YAW_RAD = math.radians(20.0)
 #: Particles not yet lowered are tested against the free cells every this many control ticks.
 CHECK_EVERY = 5
-
-
-@_jit
-def _object_points(x, y, c, s, z0, local, out):
-    """The object's points ``local`` (S, 3) at the pose (x, y, yaw: cos c, sin s; centre height z0) into out."""
-    for m in range(local.shape[0]):
-        out[m, 0] = x + c * local[m, 0] - s * local[m, 1]
-        out[m, 1] = y + s * local[m, 0] + c * local[m, 1]
-        out[m, 2] = z0 + local[m, 2]
 
 
 @_jit
@@ -643,21 +634,22 @@ class PoseBelief:
         for _ in range(MOVES):
             proposal = poses + matmul(self.rng.standard_normal((n, 3)), scale * chol.T)
             proposal[:, 2] = wrap(proposal[:, 2], self.period) if self.period else 0.0
-            proposal = np.ascontiguousarray(proposal)
-            new, new_swept = self.log_posterior(proposal)
-            with np.errstate(invalid="ignore"):
-                take = log(self.rng.random(n)) < new - log_post
-            poses[take], log_post[take], swept[take] = proposal[take], new[take], new_swept[take]
-            rate = np.count_nonzero(take) / n
+            rate = self._metropolis(poses, log_post, swept, proposal)
             # the next step's scale from this one's acceptance (the population's, as SMC samplers adapt)
             scale *= 0.5 if rate < ACCEPT_LOW else min(1.5, MOVE_SCALE / scale) if rate > ACCEPT_HIGH else 1.0
         if self._flip:  # a quarter turn, the faces swapped: the belief's two modes on a box's touched faces
-            proposal = np.ascontiguousarray(self._quarter_turns(poses))
-            new, new_swept = self.log_posterior(proposal)
-            with np.errstate(invalid="ignore"):
-                take = log(self.rng.random(n)) < new - log_post
-            poses[take], swept[take] = proposal[take], new_swept[take]
+            self._metropolis(poses, log_post, swept, self._quarter_turns(poses))
         self.poses, self._lowered = poses, swept
+
+    def _metropolis(self, poses: np.ndarray, log_post: np.ndarray, swept: np.ndarray, proposal: np.ndarray) -> float:
+        """One Metropolis step of a symmetric ``proposal`` (N, 3) from ``poses``: the accepted ones replace
+        theirs in ``poses``, ``log_post`` and ``swept`` (in place); returns the share accepted."""
+        proposal = np.ascontiguousarray(proposal)
+        new, new_swept = self.log_posterior(proposal)
+        with np.errstate(invalid="ignore"):
+            take = log(self.rng.random(len(poses))) < new - log_post
+        poses[take], log_post[take], swept[take] = proposal[take], new[take], new_swept[take]
+        return np.count_nonzero(take) / len(poses)
 
     def _quarter_turns(self, poses: np.ndarray) -> np.ndarray:
         """Each pose turned a quarter about its centre, the centre then moved by (a e_x + b e_y) (hx - hy), a and
@@ -723,16 +715,11 @@ class PoseBelief:
             out = np.maximum(out, np.abs(wrap(poses[:, 2] - yaw, self.period)) / self.tolerance_rad)
         return out
 
-    def _quantiles(self, values: np.ndarray, levels: Sequence[float]) -> tuple[float, ...]:
-        order = np.argsort(values)
-        reached = np.searchsorted(np.cumsum(self.weights[order]), levels)
-        return tuple(float(values[order[min(r, len(order) - 1)]]) for r in reached)
-
     def credible_radii(self, levels: tuple[float, ...]) -> tuple[float, ...]:
         """At each of ``levels``, the pose tolerance that holds that share of the belief about its mean, in
         metres of position (tolerance_m when it is the tolerance itself: the belief localizes at <= tolerance_m)."""
         pose = self.pose
-        return tuple(r * self.tolerance_m for r in self._quantiles(self._pose_distance(self.poses, pose[:2], pose[2]),
+        return tuple(r * self.tolerance_m for r in weighted_quantiles(self.weights, self._pose_distance(self.poses, pose[:2], pose[2]),
                                                                     levels))
 
     def credible_radius(self, level: float = 0.95) -> float:
@@ -740,13 +727,13 @@ class PoseBelief:
 
     def position_radius(self, level: float = 0.95) -> float:
         """The radius about the mean centre that holds ``level`` of the belief [m]."""
-        return self._quantiles(np.sqrt(np.sum((self.poses[:, :2] - self.mean[:2]) ** 2, axis=1)), (level,))[0]
+        return weighted_quantiles(self.weights, np.sqrt(np.sum((self.poses[:, :2] - self.mean[:2]) ** 2, axis=1)), (level,))[0]
 
     def angle_radius_deg(self, level: float = 0.95) -> float | None:
         """The yaw's half-width about its mean that holds ``level`` of the belief [deg] (None without a yaw)."""
         if not self.period:
             return None
-        return math.degrees(self._quantiles(np.abs(wrap(self.poses[:, 2] - self.yaw, self.period)), (level,))[0])
+        return math.degrees(weighted_quantiles(self.weights, np.abs(wrap(self.poses[:, 2] - self.yaw, self.period)), (level,))[0])
 
     def angle_error_deg(self, yaw: float) -> float | None:
         """|the mean yaw - ``yaw``| over the object's symmetry [deg] (None without a yaw)."""
