@@ -71,7 +71,7 @@ def test_the_cycle_finder_finds_a_cycle() -> None:
 
 
 #: The base modules: every layer uses them, and they import no other module of wbloc but each other.
-BASE = {"wbloc.config", "wbloc.errors", "wbloc.files", "wbloc.portable", "wbloc.cache", "wbloc.shapes",
+BASE = {"wbloc.config", "wbloc.errors", "wbloc.files", "wbloc.portable", "wbloc.cache", "wbloc.meshes", "wbloc.shapes",
         "wbloc.models"}
 
 

@@ -42,8 +42,8 @@ shapes = st.one_of(
 def test_the_compiled_distance_is_the_reference_and_a_true_distance(shape: Shape, points: list) -> None:
     points = np.array(points)
     reference = signed_distance(shape, points)
-    kinds, sizes, rotations, positions = packed([shape])
-    compiled = [shape_distance(kinds[0], sizes[0], rotations[0], positions[0], *p) for p in points]
+    kinds, sizes, rotations, positions, field = packed([shape])
+    compiled = [shape_distance(kinds[0], sizes[0], rotations[0], positions[0], field, *p) for p in points]
     np.testing.assert_allclose(compiled, reference, rtol=0, atol=1e-12)
     # 1-Lipschitz, as a distance is: two points move it by at most their distance apart
     assert np.all(np.abs(np.diff(reference)) <= np.linalg.norm(np.diff(points, axis=0), axis=1) + 1e-12)
@@ -69,7 +69,11 @@ def test_the_bundled_table_is_read_in_its_frame_and_moved() -> None:
     ('<robot><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/>'
      '<child link="b"/></joint></robot>', "only fixed joints"),
     ('<robot><link name="a"><collision><geometry><mesh filename="x.stl"/></geometry></collision></link></robot>',
-     "mesh geometry is not supported"),
+     "mesh x.stl: cannot read"),
+    ('<robot><link name="a"><collision><geometry><mesh filename="package://p/x.stl"/></geometry></collision>'
+     '</link></robot>', "a file relative to the model's folder"),
+    ('<robot><link name="a"><collision><geometry><capsule radius="1" length="2"/></geometry></collision></link>'
+     '</robot>', "capsule geometry is not supported"),
     ('<robot><link name="a"><collision><geometry><box size="1 2"/></geometry></collision></link></robot>',
      "box size must be 3 numbers"),
     ("<robot><link", "not well-formed XML"),

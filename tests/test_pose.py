@@ -11,6 +11,7 @@ import pytest
 from wbloc import Panda, load_scenario
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.experiments.localization import LocalizationTrial, explore
+from wbloc.models import MODEL_DIR
 from wbloc.hedac.grid import Box, Grid
 from wbloc.sensing.belief import robot_distance
 from wbloc.sensing.manifold import ManifoldModel
@@ -29,8 +30,8 @@ def model() -> Panda:
 
 
 def make_belief(model: Panda, kind: str = "box", size: tuple = (0.08, 0.06, 0.10), seed: int = 0,
-                obstacles: tuple = (), particles: int = 3000) -> PoseBelief:
-    return PoseBelief(model, Shape(kind, size), 0.12, BOX, Grid((0.15, -0.35, 0.0), 0.02, (35, 35, 35)),
+                obstacles: tuple = (), particles: int = 3000, mesh: str | None = None) -> PoseBelief:
+    return PoseBelief(model, Shape(kind, size, mesh=mesh), 0.12, BOX, Grid((0.15, -0.35, 0.0), 0.02, (35, 35, 35)),
                       builders.link_distances(model), builders.panda_surface(model, builders.MANIFOLD_SPACING),
                       MANIFOLD, miss_probability=0.05, particles=particles, rng=np.random.default_rng(seed),
                       tolerance_m=0.005, tolerance_deg=5.0, repeat=0.007, obstacles=obstacles)
@@ -216,23 +217,27 @@ def test_the_entropy_falls_from_the_priors_volume_as_touches_come(model) -> None
     assert prior - 2.0 > one > belief.entropy()
 
 
-@pytest.mark.parametrize("kind,size", [("box", (0.08, 0.06, 0.10)), ("cylinder", (0.035, 0.12))])
-def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size) -> None:
+@pytest.mark.parametrize("kind,size,mesh", [("box", (0.08, 0.06, 0.10), None), ("cylinder", (0.035, 0.12), None),
+                                            ("mesh", (1.0, 1.0, 1.0), str(MODEL_DIR / "meshes" / "bracket.obj"))])
+def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size, mesh) -> None:
     from wbloc.shapes import packed
-    from wbloc.sensing.pose import ray_hits
+    from wbloc.sensing.pose import TRACE_M, ray_hits
     rng = np.random.default_rng(4)
     poses = np.column_stack([rng.uniform(-0.03, 0.03, 60), rng.uniform(-0.03, 0.03, 60), rng.uniform(-3, 3, 60)])
-    k, s = (v[0] for v in packed([Shape(kind, size)])[:2])
+    kinds, sizes, _, _, field = packed([Shape(kind, size, mesh=mesh)])
+    # a mesh's by sphere tracing its grid to TRACE_M: where marching meets that distance
+    level, tolerance = (TRACE_M, 1e-3) if mesh else (0.0, 2e-5)
+    k, s = kinds[0], sizes[0]
     steps = np.linspace(0.0, 0.3, 30001)
     for _ in range(5):
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
         origin = -0.15 * direction + rng.uniform(-0.03, 0.03, 3) + [0, 0, 0.2]
-        hits = ray_hits(poses, k, s, 0.2, origin, direction, 0.3)
+        hits = ray_hits(poses, k, s, field, 0.2, origin, direction, 0.3)
         for (x, y, yaw), t in zip(poses, hits):
-            solid = Shape(kind, size, (x, y, 0.2), (0.0, 0.0, yaw))
-            inside = np.flatnonzero(signed_distance(solid, origin + steps[:, None] * direction) <= 0)
-            assert t == pytest.approx(steps[inside[0]] if len(inside) else 0.3, abs=2e-5)
+            solid = Shape(kind, size, (x, y, 0.2), (0.0, 0.0, yaw), mesh=mesh)
+            inside = np.flatnonzero(signed_distance(solid, origin + steps[:, None] * direction) <= level)
+            assert t == pytest.approx(steps[inside[0]] if len(inside) else 0.3, abs=tolerance)
 
 
 def test_the_occupancy_is_every_particles_footprint_spread_on_the_grid(model) -> None:

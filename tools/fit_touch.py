@@ -74,14 +74,15 @@ def _pose_touches(t: LocalizationTrial, trial: int) -> list[dict]:
     where, at the true pose."""
     tracker, rows = t.search.tracker, []
     belief, on_touch = tracker.belief, tracker.on_touch
-    kind, size, rotation, position = (v[0] for v in packed([t.solid]))
+    kinds, sizes, rotations, positions, field = packed([t.solid])
+    kind, size, rotation, position = kinds[0], sizes[0], rotations[0], positions[0]
 
     def seen(touch, q):
         held = len(belief.evidence)
         out = on_touch(touch, q)
         if len(belief.evidence) > held:
             patch = belief._patches[-1]
-            gap, at = touch_contact(kind, size, rotation, position, patch, 0, len(patch), belief.outer + NEAR_M)
+            gap, at = touch_contact(kind, size, field, rotation, position, patch, 0, len(patch), belief.outer + NEAR_M)
             if at >= 0:
                 rows.append({"trial": trial, "first": held == 0, "off": float(gap),
                              "along": distance(patch[at], touch.point)})

@@ -70,6 +70,7 @@ RUNS: dict[str, Run] = {
                              'belief.probe_rule="spread"', "--set", "belief.min_effective=0", "--out", "{out}")),
     "table": Run(("run", "scenarios/table.toml", "--out", "{out}")),
     "shelf": Run(("run", "scenarios/shelf.toml", "--out", "{out}")),
+    "parts": Run(("run", "scenarios/parts.toml", "--out", "{out}"), figures={"parts-scene.png": "scene.png"}),
     "no-stiction": Run(("run", *_OFF, "--set", "sensing.stiction=false", "--out", "{out}")),
     "no-ball-friction": Run(("run", *_OFF, "--set", "ball.friction=0", "--out", "{out}")),
     "no-self-collision": Run(("run", *_OFF, "--set", "robot.self_collision=false", "--out", "{out}")),
@@ -307,13 +308,14 @@ def belief_table(results: Path, name: str = "belief") -> str:
 
 
 def pose_table(results: Path) -> str:
-    """Localizing a resting object's pose on the table and the shelf: the belief variants' claims and errors."""
+    """Localizing a resting object's pose on the table, the shelf and among parts: the belief variants' claims and
+    errors."""
     first = _load(results, "table")
     rows = ["| scenario | variant | first touch, KM median [95 %] | localized to "
             f"{first['belief_tolerance_m'] * 1000:g} mm / {first['belief_tolerance_deg']:g} deg | time to localize, "
             "KM median [95 %] | touches | centre error mm (p90) | yaw error deg (p90) | of the localized: coverage at "
             "50 / 80 / 90 / 95 % | wrong [95 %] |", "|" + "---|" * 10]
-    for name in ("table", "shelf"):
+    for name in POSE_RUNS:
         s = _load(results, name)
         for v, e in s["variants"].items():
             if "localized" not in e:
@@ -322,7 +324,11 @@ def pose_table(results: Path) -> str:
             rows.append(f"| {name} | {v} | {c['first']} | {c['localized']} | {c['to_localize']} | {c['touches']} "
                         f"| {c['centre']} | {_f(e['angle_error_deg_median'], 1)} ({_f(e['angle_error_deg_p90'], 1)}) "
                         f"| {c['coverage']} | {c['wrong']} |")
-    return "\n".join(rows) + "\n\n" + _source(results, "table", "shelf")
+    return "\n".join(rows) + "\n\n" + _source(results, *POSE_RUNS)
+
+
+#: The runs of a belief over an object's pose.
+POSE_RUNS = ("table", "shelf", "parts")
 
 
 def _share(share: dict) -> str:
@@ -560,6 +566,7 @@ TABLES: dict[str, Callable[[Path], str]] = {
     "localization": lambda r: localization_table(r),
     "table": lambda r: localization_table(r, "table"),
     "shelf": lambda r: localization_table(r, "shelf"),
+    "parts": lambda r: localization_table(r, "parts"),
     "pose": pose_table,
     "belief": belief_table,
     "belief-rules": belief_rules_table,

@@ -243,7 +243,8 @@ class _Timed:
 
 #: The variant whose HEDAC target is the belief, timed beside the default one; the scenario whose belief variant
 #: keeps a belief over an object's pose (timed before its first touch: the object out of reach).
-BELIEF_VARIANT, POSE_SCENARIO = "links5-7-belief", "table.toml"
+#: The scenarios of the pose beliefs timed: the can among primitive clutter, the bracket (a mesh) by the arch (one).
+BELIEF_VARIANT, POSE_SCENARIO, MESH_SCENARIO = "links5-7-belief", "table.toml", "parts.toml"
 
 
 def realtime_factor(robot_seconds: float, variant: str = "links5-7", scenario: str = "localization.toml") -> dict:
@@ -367,11 +368,12 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
     runs: dict[int | str, list[dict]] = {n: [] for n in sorted({1, threads})}
     runs[BELIEF_VARIANT] = []
     runs[POSE_SCENARIO] = []
+    runs[MESH_SCENARIO] = []
     for _ in range(repeats):
         for n, done in runs.items():
             set_threads(1 if isinstance(n, str) else n)
             done.append(realtime_factor(robot_seconds, "links5-7" if isinstance(n, int) else BELIEF_VARIANT,
-                                        POSE_SCENARIO if n == POSE_SCENARIO else "localization.toml"))
+                                        n if n in (POSE_SCENARIO, MESH_SCENARIO) else "localization.toml"))
     set_threads(1)
     median = {n: sorted(done, key=lambda r: r["wall_s"])[len(done) // 2] for n, done in runs.items()}
     keys = ("realtime_factor", "floor_us_per_tick", "floor_realtime_factor", "ratio_to_floor",
@@ -381,7 +383,8 @@ def realtime(robot_seconds: float, repeats: int, threads: int) -> dict:
     return {**median[threads], "threads": threads, "repeats": repeats,
             "single_thread": {k: median[1][k] for k in keys},
             "belief_single_thread": {k: median[BELIEF_VARIANT][k] for k in keys},
-            "pose_belief_single_thread": {k: median[POSE_SCENARIO][k] for k in keys}}
+            "pose_belief_single_thread": {k: median[POSE_SCENARIO][k] for k in keys},
+            "mesh_belief_single_thread": {k: median[MESH_SCENARIO][k] for k in keys}}
 
 
 #: Seconds a process with the compiled kernels cached may take to its first trial.
@@ -486,9 +489,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {BELIEF_VARIANT}, 1 thread: {b['realtime_factor']:.1f}x real time, the belief "
               f"{b['belief_us_per_tick']:.0f} us per tick"
               + (f" ({beside:.0f} us tracked beside links5-7)" if beside is not None else ""))
-        p = r["pose_belief_single_thread"]
-        print(f"  {BELIEF_VARIANT} of {POSE_SCENARIO} (a belief over the can's pose), 1 thread: "
-              f"{p['realtime_factor']:.1f}x real time, the belief {p['belief_us_per_tick']:.0f} us per tick")
+        for key, what in (("pose_belief_single_thread", f"{POSE_SCENARIO} (a belief over the can's pose)"),
+                          ("mesh_belief_single_thread", f"{MESH_SCENARIO} (the bracket's pose; a mesh obstacle)")):
+            p = r[key]
+            print(f"  {BELIEF_VARIANT} of {what}, 1 thread: {p['realtime_factor']:.1f}x real time, the belief "
+                  f"{p['belief_us_per_tick']:.0f} us, the obstacle margin {p['clearance_us_per_tick']:.0f} us per tick")
         if r["isolation_ms_per_detection"] is not None:
             print(f"  contact isolation, once per detection: {r['isolation_ms_per_detection']:.1f} ms")
         return 0

@@ -1,9 +1,12 @@
 """Model files of a scene's known objects: the collision shapes of a URDF, read without running anything.
 
-A model is a ``<robot>`` whose links hold ``<collision>`` elements of box, cylinder or sphere geometry and
-are joined by ``fixed`` joints (a table, a shelf). :func:`urdf_shapes` reads them as
-:class:`~wbloc.shapes.Shape` rows in the model's root frame. A document type declaration is refused
-(entities are how an XML file grows without bound); the file is bounded in size like every file a user names.
+A model is a ``<robot>`` whose links hold ``<collision>`` elements of box, cylinder, sphere or mesh geometry
+and are joined by ``fixed`` joints (a table, a shelf, an arch). :func:`urdf_shapes` reads them as
+:class:`~wbloc.shapes.Shape` rows in the model's root frame. A mesh's ``filename`` is a watertight mesh's
+file relative to the model's folder (no ``package://``), its collision origin the file's own origin, as URDF
+has it (the shape's frame is then moved to the mesh's centre, :mod:`wbloc.meshes`). A document type
+declaration is refused (entities are how an XML file grows without bound); the file is bounded in size like
+every file a user names.
 The bundled models are in :data:`MODEL_DIR`.
 """
 
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from wbloc.files import read_user_file
+from wbloc.meshes import mesh_centre
 from wbloc.portable import matmul
 from wbloc.shapes import Shape, matrix_rpy, rpy_matrix, size_error
 
@@ -49,7 +53,7 @@ def _origin(element: ElementTree.Element | None, what: str) -> tuple[tuple[float
             _floats(element.get("rpy"), 3, f"{what} origin rpy", (0.0, 0.0, 0.0)))
 
 
-def _geometry(collision: ElementTree.Element, where: str) -> tuple[str, tuple[float, ...]]:
+def _geometry(collision: ElementTree.Element, where: str, folder: Path) -> tuple[str, tuple[float, ...], str | None]:
     geometry = collision.find("geometry")
     if geometry is None or len(geometry) != 1:
         raise ValueError(f"{where}: a collision needs one geometry")
@@ -61,12 +65,21 @@ def _geometry(collision: ElementTree.Element, where: str) -> tuple[str, tuple[fl
                                   _floats(g.get("length"), 1, f"{where} cylinder length")[0])
     elif g.tag == "sphere":
         kind, size = "sphere", _floats(g.get("radius"), 1, f"{where} sphere radius")
+    elif g.tag == "mesh":
+        name = g.get("filename") or ""
+        if not name or "://" in name:
+            raise ValueError(f"{where}: a mesh's filename is a file relative to the model's folder, got {name[:40]!r}")
+        kind, size = "mesh", _floats(g.get("scale"), 3, f"{where} mesh scale", (1.0, 1.0, 1.0))
+        error = size_error(kind, size)
+        if error:
+            raise ValueError(f"{where}: {error}")
+        return kind, size, str((folder / name).resolve())
     else:
-        raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder or sphere)")
+        raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder, sphere or mesh)")
     error = size_error(kind, size)
     if error:
         raise ValueError(f"{where}: {error}")
-    return kind, size
+    return kind, size, None
 
 
 def _link_poses(root: ElementTree.Element, links: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -123,12 +136,18 @@ def urdf_shapes(path: str | Path) -> tuple[Shape, ...]:
         r_link, p_link = poses[name]
         for k, collision in enumerate(link.findall("collision")):
             where = f"link {name!r} collision {k}"
-            kind, size = _geometry(collision, where)
+            kind, size, mesh = _geometry(collision, where, Path(path).parent)
             xyz, rpy = _origin(collision.find("origin"), where)
             position = matmul(r_link, np.asarray(xyz)) + p_link
             rotation = matmul(r_link, rpy_matrix(rpy))
+            if mesh is not None:  # the file's origin at the collision's origin: the shape's frame at its centre
+                try:
+                    centre = mesh_centre(mesh, size)
+                except ValueError as exc:
+                    raise ValueError(f"{where}: mesh {Path(mesh).name}: {exc}") from None
+                position = position + matmul(rotation, centre)
             shapes.append(Shape(kind, size, tuple(float(v) for v in position), matrix_rpy(rotation),
-                                f"{root.get('name', 'model')}/{name}/{k}"))
+                                f"{root.get('name', 'model')}/{name}/{k}", mesh))
             if len(shapes) > MAX_SHAPES:
                 raise ValueError(f"more than {MAX_SHAPES} collision shapes")
     if not shapes:

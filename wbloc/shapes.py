@@ -1,9 +1,12 @@
-"""Solid shapes with a pose: the known obstacles of a scene (boxes, cylinders, spheres) and their signed distance.
+"""Solid shapes with a pose: the known obstacles of a scene (boxes, cylinders, spheres, meshes) and their
+signed distance.
 
 A :class:`Shape` is what the physics builds, what the robot knows of its scene and what the heat field
 insulates: one description for all three. Sizes follow URDF's conventions: a box's ``size`` is its full
-extent along its own axes, a cylinder's axis is its own z, and a pose is a position and roll-pitch-yaw
-(R = Rz(yaw) Ry(pitch) Rx(roll)). :func:`signed_distance` is the plain numpy reference;
+extent along its own axes, a cylinder's axis is its own z, a mesh's ``size`` is the scale of its file's
+axes (:mod:`wbloc.meshes`: its frame at the centre of its bounding box), and a pose is a position and
+roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)). :func:`signed_distance` is the plain numpy reference (a
+mesh's from its distance grid, whose exact reference is :func:`wbloc.meshes.mesh_distance`);
 :func:`shape_distance` its compiled twin for one point (the robot's clearance calls it per surface sample).
 """
 
@@ -16,19 +19,25 @@ from typing import Literal, Sequence
 import numba
 import numpy as np
 
+from wbloc.meshes import MeshSolid, grid_distance, mesh_solid
 from wbloc.portable import cos, matmul, norm, sin
 
-ShapeKind = Literal["box", "cylinder", "sphere"]
+ShapeKind = Literal["box", "cylinder", "sphere", "mesh"]
 #: The compiled kernels' code for each kind.
-KIND_CODES = {"box": 0, "cylinder": 1, "sphere": 2}
+KIND_CODES = {"box": 0, "cylinder": 1, "sphere": 2, "mesh": 3}
 #: What a shape's ``size`` holds, per kind.
-SIZES = {"box": ("x", "y", "z"), "cylinder": ("radius", "length"), "sphere": ("radius",)}
+SIZES = {"box": ("x", "y", "z"), "cylinder": ("radius", "length"), "sphere": ("radius",),
+         "mesh": ("x scale", "y scale", "z scale")}
+#: Numbers per row of :func:`packed`'s sizes (a mesh's grid: lower (3), spacing, its shape (3), its start, the
+#: mesh's half-widths (3)).
+PACKED_SIZE = 11
 
 
 def size_error(kind: str, size: tuple[float, ...]) -> str | None:
     """Why ``size`` does not describe a ``kind`` (a message naming what it holds), or None."""
     if len(size) != len(SIZES[kind]) or not all(v > 0 for v in size):
-        return f"a {kind} needs size = [{', '.join(SIZES[kind])}] [m], all > 0, got {list(size)}"
+        unit = "" if kind == "mesh" else " [m]"
+        return f"a {kind} needs size = [{', '.join(SIZES[kind])}]{unit}, all > 0, got {list(size)}"
     return None
 
 
@@ -42,8 +51,9 @@ def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Shape:
-    """A solid at a pose. kind: box, cylinder or sphere; size [m]: a box's full extents (3,), a cylinder's
-    (radius, length), a sphere's (radius,); position [m] and rpy [rad]: its frame in the world; name: for
+    """A solid at a pose. kind: box, cylinder, sphere or mesh; size: a box's full extents (3,) [m], a
+    cylinder's (radius, length) [m], a sphere's (radius,) [m], a mesh's scale (3,); mesh: a mesh's file (an
+    absolute path; :mod:`wbloc.meshes`); position [m] and rpy [rad]: its frame in the world; name: for
     messages and the simulator's body."""
 
     kind: ShapeKind
@@ -51,11 +61,21 @@ class Shape:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     name: str = "obstacle"
+    mesh: str | None = None
 
     def __post_init__(self) -> None:
         error = size_error(self.kind, self.size)
         if error:
             raise ValueError(error)
+        if (self.kind == "mesh") != (self.mesh is not None):
+            raise ValueError("a mesh, and only a mesh, needs its file")
+
+    @property
+    def mesh_data(self) -> MeshSolid:
+        """A mesh's solid: its triangles and distance grid, centred, scaled (ValueError for any other kind)."""
+        if self.mesh is None:
+            raise ValueError(f"a {self.kind} has no mesh")
+        return mesh_solid(self.mesh, tuple(float(v) for v in self.size))
 
     @property
     def rotation(self) -> np.ndarray:
@@ -66,6 +86,8 @@ class Shape:
     def half_extents(self) -> np.ndarray:
         """(3,) [m] the half-widths of the shape's own bounding box along its axes."""
         s = self.size
+        if self.kind == "mesh":
+            return np.array(self.mesh_data.half_extents)
         if self.kind == "box":
             return np.array(s) / 2
         return np.array((s[0], s[0], s[1] / 2) if self.kind == "cylinder" else (s[0], s[0], s[0]))
@@ -80,7 +102,7 @@ class Shape:
         parent = rpy_matrix(rpy)
         rotation = matmul(parent, self.rotation)
         at = matmul(parent, np.asarray(self.position)) + np.asarray(position, dtype=float)
-        return Shape(self.kind, self.size, tuple(float(v) for v in at), matrix_rpy(rotation), self.name)
+        return Shape(self.kind, self.size, tuple(float(v) for v in at), matrix_rpy(rotation), self.name, self.mesh)
 
 
 def matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
@@ -102,8 +124,10 @@ def quaternion_matrix(q: np.ndarray) -> np.ndarray:
 
 def signed_distance(shape: Shape, points: np.ndarray) -> np.ndarray:
     """(N,) [m] the signed distance of each point (N, 3) to ``shape``: negative inside, the Euclidean
-    distance to its surface outside (exact for all three kinds)."""
+    distance to its surface outside (exact for a box, a cylinder and a sphere; a mesh's from its grid)."""
     local = matmul(np.atleast_2d(np.asarray(points, dtype=float)) - np.asarray(shape.position), shape.rotation)
+    if shape.kind == "mesh":
+        return shape.mesh_data.signed_distance(local)
     if shape.kind == "sphere":
         return np.sqrt(np.sum(local * local, axis=1)) - shape.size[0]
     if shape.kind == "box":
@@ -124,26 +148,40 @@ def scene_distance(shapes: Sequence[Shape], points: np.ndarray) -> np.ndarray:
     return out
 
 
-def packed(shapes: Sequence[Shape]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The shapes as the compiled kernels take them: kind codes (K,), sizes (K, 3) (a box's half extents,
-    a cylinder's radius and half length, a sphere's radius), rotations (K, 3, 3), positions (K, 3)."""
+def packed(shapes: Sequence[Shape]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The shapes as the compiled kernels take them: kind codes (K,), sizes (K, PACKED_SIZE) (a box's half
+    extents, a cylinder's radius and half length, a sphere's radius, a mesh's grid as
+    :func:`~wbloc.meshes.grid_distance` reads it), rotations (K, 3, 3), positions (K, 3), and the meshes'
+    grid values end to end (at least one number)."""
     kinds = np.array([KIND_CODES[s.kind] for s in shapes], dtype=np.int64)
-    sizes = np.zeros((len(shapes), 3))
+    sizes = np.zeros((len(shapes), PACKED_SIZE))
+    grids: list[np.ndarray] = []
+    start = 0
     for k, s in enumerate(shapes):
-        sizes[k] = s.half_extents if s.kind == "box" else (s.size[0], s.size[1] / 2, 0.0) \
-            if s.kind == "cylinder" else (s.size[0], 0.0, 0.0)
+        if s.kind == "mesh":
+            solid = s.mesh_data
+            sizes[k] = (*solid.lower, solid.spacing, *solid.values.shape, start, *solid.half_extents)
+            grids.append(solid.values.ravel())
+            start += solid.values.size
+        else:
+            sizes[k, :3] = s.half_extents if s.kind == "box" else (s.size[0], s.size[1] / 2, 0.0) \
+                if s.kind == "cylinder" else (s.size[0], 0.0, 0.0)
     rotations = np.array([s.rotation for s in shapes]).reshape(len(shapes), 3, 3)
     positions = np.array([s.position for s in shapes], dtype=float).reshape(len(shapes), 3)
-    return kinds, sizes, rotations, positions
+    field = np.ascontiguousarray(np.concatenate(grids)) if grids else np.zeros(1)
+    return kinds, sizes, rotations, positions, field
 
 
 @numba.njit(cache=True, nogil=True)
-def shape_distance(kind, size, rotation, position, x, y, z):
-    """:func:`signed_distance` of the point (x, y, z) to one packed shape (see :func:`packed`), compiled."""
+def shape_distance(kind, size, rotation, position, field, x, y, z):
+    """:func:`signed_distance` of the point (x, y, z) to one packed shape (see :func:`packed`; ``field``: the
+    meshes' grids), compiled."""
     dx, dy, dz = x - position[0], y - position[1], z - position[2]
     lx = rotation[0, 0] * dx + rotation[1, 0] * dy + rotation[2, 0] * dz
     ly = rotation[0, 1] * dx + rotation[1, 1] * dy + rotation[2, 1] * dz
     lz = rotation[0, 2] * dx + rotation[1, 2] * dy + rotation[2, 2] * dz
+    if kind == 3:
+        return grid_distance(field, size, lx, ly, lz)
     if kind == 2:
         return np.sqrt(lx * lx + ly * ly + lz * lz) - size[0]
     if kind == 0:
@@ -154,5 +192,5 @@ def shape_distance(kind, size, rotation, position, x, y, z):
     return np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(ex, max(ey, ez)), 0.0)
 
 
-__all__ = ["SIZES", "Shape", "ShapeKind", "matrix_rpy", "packed", "quaternion_matrix", "rpy_matrix",
+__all__ = ["PACKED_SIZE", "SIZES", "Shape", "ShapeKind", "matrix_rpy", "packed", "quaternion_matrix", "rpy_matrix",
            "scene_distance", "shape_distance", "signed_distance", "size_error"]

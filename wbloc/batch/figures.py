@@ -10,11 +10,12 @@ rendered by the Agg canvas, so it works without a display.
 from __future__ import annotations
 
 import functools
-from typing import IO, Callable, ContextManager, NamedTuple, Sequence, TypeVar
+from typing import IO, Any, Callable, ContextManager, NamedTuple, Sequence, TypeVar
 
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -345,13 +346,42 @@ def _outline(shape: Shape, u: int, v: int) -> np.ndarray:
     return points[ConvexHull(points).vertices]
 
 
+def _draw_solid(ax: Axes, shape: Shape, u: int, v: int, facecolor: Any, edgecolor: Any, lw: float) -> None:
+    """A solid seen along the axis other than u and v: a box, cylinder or sphere by its hull's outline; a mesh by
+    its triangles (filled) and its contour edges (between faces turned towards and away from the view, or
+    edge on), so that a concave part shows its true outline."""
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Polygon
+
+    if shape.kind != "mesh":
+        ax.add_patch(Polygon(_outline(shape, u, v), closed=True, facecolor=facecolor, edgecolor=edgecolor, lw=lw,
+                             fill=facecolor is not None))
+        return
+    solid = shape.mesh_data
+    world = solid.vertices @ shape.rotation.T + np.array(shape.position)
+    faces = solid.faces
+    if facecolor is not None:
+        ax.add_collection(PolyCollection(world[faces][:, :, [u, v]], facecolors=facecolor, edgecolors="none"))
+    view = np.zeros(3)
+    view[3 - u - v] = 1.0
+    a, b, c = (world[faces[:, k]] for k in range(3))
+    facing = np.sign(np.round(np.cross(b - a, c - a) @ view, 12))
+    sides: dict[tuple[int, int], list[float]] = {}
+    for f, tri in enumerate(faces):
+        for i in range(3):
+            sides.setdefault(tuple(sorted((int(tri[i]), int(tri[(i + 1) % 3])))), []).append(facing[f])
+    contour = [world[list(e)][:, [u, v]] for e, signs in sides.items() if len(set(signs)) > 1]
+    ax.add_collection(LineCollection(contour, colors=[edgecolor], linewidths=lw))
+    ax.update_datalim(world[:, [u, v]])
+
+
 @_styled
 def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
     """The scene from above and from the side: the known obstacles, the target box, the hidden object's
     centre in each trial (o) and the robot's first touch on it (x: on the object by the simulator, grey: not);
     with a belief over an object's pose, the object where the belief put it at the end (an outline; a line to
     the true centre)."""
-    from matplotlib.patches import Polygon, Rectangle
+    from matplotlib.patches import Rectangle
 
     obstacles = scenario.obstacle_shapes()
     box = scenario.target_box()
@@ -363,8 +393,7 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
         if scenario.object is not None else []
     for ax, (u, v), title in zip(axes, ((0, 1), (0, 2)), ("from above", "from the side (looking along +y)")):
         for shape in obstacles:
-            ax.add_patch(Polygon(_outline(shape, u, v), closed=True, facecolor=(0.55, 0.45, 0.35, 0.35),
-                                 edgecolor=(0.45, 0.35, 0.25), lw=0.8))
+            _draw_solid(ax, shape, u, v, (0.55, 0.45, 0.35, 0.35), (0.45, 0.35, 0.25), 0.8)
         ax.add_patch(Rectangle((box.lower[u], box.lower[v]), box.upper[u] - box.lower[u],
                                box.upper[v] - box.lower[v], fill=False, edgecolor="tab:red", lw=0.8, ls="--"))
         ax.scatter(centres[:, u], centres[:, v], s=10, facecolors="none", edgecolors="tab:blue", lw=0.6)
@@ -373,8 +402,7 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
             ax.scatter(r.contact_point[u], r.contact_point[v], s=12, marker="x",
                        color="tab:green" if on else "0.5", lw=0.8)
         for r in believed:
-            ax.add_patch(Polygon(_outline(scenario.object.solid(r.estimate, r.estimate_rpy), u, v), closed=True,
-                                 fill=False, edgecolor="tab:orange", lw=0.6))
+            _draw_solid(ax, scenario.object_solid(r.estimate, r.estimate_rpy), u, v, None, "tab:orange", 0.6)
             ax.plot([r.estimate[u], r.ball_position[u]], [r.estimate[v], r.ball_position[v]], color="tab:orange",
                     lw=0.6)
         ax.scatter([scenario.robot.base[u]], [scenario.robot.base[v]], s=40, marker="s", color="0.2")

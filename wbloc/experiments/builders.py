@@ -177,7 +177,7 @@ def make_belief(scenario: Scenario, model: Panda, rng: np.random.Generator) -> B
         box = scenario.target_box()
         manifold = ManifoldModel(b.surface_offset_m, b.surface_std_m, b.surface_dof, b.point_std_m,
                                  float(b.point_dof), b.outlier, b.spurious)
-        return PoseBelief(model, o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        return PoseBelief(model, scenario.object_solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
                           box.lower[2] if o.support_z is None else o.support_z, box, scenario.grid.grid(),
                           link_distances(model), panda_surface(model, MANIFOLD_SPACING), manifold,
                           miss_probability=b.miss_probability, particles=b.particles, rng=rng,

@@ -150,14 +150,14 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
     and of the known ``obstacles`` (body ids) by START_CLEARANCE (a resting object: its support aside)."""
     o, box = scenario.object, scenario.target_box()
     if o.position is not None:
-        return o.solid(o.position, o.rpy)
+        return scenario.object_solid(o.position, o.rpy)
     lower, upper = np.array(box.lower), np.array(box.upper)
-    upright = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    upright = scenario.object_solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     if o.resting:
         across = float(np.hypot(*upright.half_extents[:2]))
         lower[:2] += across
         upper[:2] -= across
-        height = (box.lower[2] if o.support_z is None else o.support_z) + o.half_height + SUPPORT_GAP_M
+        height = (box.lower[2] if o.support_z is None else o.support_z) + float(upright.half_extents[2]) + SUPPORT_GAP_M
     else:
         lower += upright.bounding_radius
         upper -= upright.bounding_radius
@@ -167,10 +167,11 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
         for _ in range(max_tries):
             if o.resting:
                 x, y = rng.uniform(lower[:2], upper[:2])
-                solid = o.solid((float(x), float(y), height), (0.0, 0.0, float(rng.uniform(-np.pi, np.pi))))
+                yaw = float(rng.uniform(-np.pi, np.pi))
+                solid = scenario.object_solid((float(x), float(y), height), (0.0, 0.0, yaw))
             else:
                 position = tuple(float(v) for v in rng.uniform(lower, upper))
-                solid = o.solid(position, matrix_rpy(quaternion_matrix(rng.standard_normal(4))))
+                solid = scenario.object_solid(position, matrix_rpy(quaternion_matrix(rng.standard_normal(4))))
             test = replace(solid, position=(solid.position[0], solid.position[1], solid.position[2] + lift))
             if probe is not None:
                 world.remove_body(probe)

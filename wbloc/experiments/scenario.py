@@ -231,14 +231,17 @@ class ObstacleConfig(Config):
     in the exploration (no target inside it, no heat through it, a margin kept from it).
 
     Either ``shape`` (``box``: ``size`` its full extents [m]; ``cylinder``: ``size`` = [radius, length], its
-    axis its own z; ``sphere``: ``size`` = [radius]) or ``urdf``, a model file of such collision shapes
-    (relative to the scenario's folder; the bundled ones are in ``urdf/``: ``"../urdf/table.urdf"`` from a
-    bundled scenario); ``position`` [m] and ``rpy`` [rad] place it in the world.
+    axis its own z; ``sphere``: ``size`` = [radius]; ``mesh``: ``mesh`` a watertight mesh's file trimesh reads,
+    ``size`` its scale per axis, default [1, 1, 1], its frame the centre of its bounding box) or ``urdf``, a
+    model file of such collision shapes (files relative to the scenario's folder; the bundled ones are in
+    ``urdf/``: ``"../urdf/table.urdf"`` from a bundled scenario); ``position`` [m] and ``rpy`` [rad] place it in
+    the world.
     """
 
     name: str = ""
-    shape: Literal["box", "cylinder", "sphere"] | None = None
+    shape: Literal["box", "cylinder", "sphere", "mesh"] | None = None
     size: tuple[float, ...] = bounded((), gt=0, le=MAX_EXTENT)
+    mesh: str | None = None
     urdf: str | None = None
     position: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-MAX_EXTENT, le=MAX_EXTENT)
     rpy: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), ge=-10.0, le=10.0)
@@ -248,7 +251,8 @@ class ObstacleConfig(Config):
             raise ScenarioError("give either shape (with size) or urdf")
         if self.urdf is not None and self.size:
             raise ScenarioError("size is the model file's: give it for a shape only", "size")
-        error = None if self.shape is None else size_error(self.shape, self.size)
+        _check_mesh(self.shape, self.mesh)
+        error = None if self.shape is None else size_error(self.shape, _size(self.shape, self.size))
         if error:
             raise ScenarioError(error, "size")
 
@@ -256,7 +260,7 @@ class ObstacleConfig(Config):
         """The obstacle's solids in the world (a model file's read from ``base_dir``), named after ``label``."""
         name = self.name or label
         if self.shape is not None:
-            return (Shape(self.shape, self.size, self.position, self.rpy, name),)
+            return (solid_shape(self.shape, self.size, self.mesh, base_dir, self.position, self.rpy, name),)
         try:
             parts = urdf_shapes(base_dir / self.urdf)
         except (OSError, ValueError) as exc:
@@ -265,20 +269,46 @@ class ObstacleConfig(Config):
                      for s in parts)
 
 
+def _check_mesh(shape: str | None, mesh: str | None) -> None:
+    if (shape == "mesh") != (mesh is not None):
+        raise ScenarioError("a mesh's file, for shape = \"mesh\" only", "mesh")
+
+
+def _size(shape: str, size: tuple[float, ...]) -> tuple[float, ...]:
+    """A shape's size as given, a mesh's scale [1, 1, 1] when none is."""
+    return (1.0, 1.0, 1.0) if shape == "mesh" and not size else size
+
+
+def solid_shape(shape: str, size: tuple[float, ...], mesh: str | None, base_dir: Path,
+                position: tuple[float, float, float], rpy: tuple[float, float, float], name: str) -> Shape:
+    """The solid a table describes (a mesh's file read from ``base_dir``, its errors the field ``mesh``'s)."""
+    if mesh is None:
+        return Shape(shape, size, position, rpy, name)  # type: ignore[arg-type]
+    solid = Shape("mesh", _size(shape, size), position, rpy, name, str((base_dir / mesh).resolve()))
+    try:
+        solid.mesh_data
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"{show_value(mesh)}: {exc}", "mesh") from None
+    return solid
+
+
 @dataclass(frozen=True)
 class ObjectConfig(Config):
     """The hidden object when it is not a ball (``[object]``; without it the ``[ball]`` is hidden): a rigid,
     fixed solid of ``shape`` (``box``: ``size`` its extents [m]; ``cylinder``: [radius, length], its axis its
-    own z) whose pose is drawn per trial in the target box, clear of the known obstacles and of the robot's
-    start. ``resting``: it stands upright on the plane z = ``support_z`` [m] (default: the target box's
-    floor), its position on it and its yaw drawn uniformly; else free, its orientation drawn uniformly.
+    own z; ``mesh``: ``mesh`` a watertight mesh's file relative to the scenario's folder, ``size`` its scale,
+    default [1, 1, 1], its frame the centre of its bounding box, upright as in its file) whose pose is drawn
+    per trial in the target box, clear of the known obstacles and of the robot's start. ``resting``: it
+    stands upright on the plane z = ``support_z`` [m] (default: the target box's floor), its position on it
+    and its yaw drawn uniformly; else free, its orientation drawn uniformly.
     ``position`` [m] with ``rpy`` [rad]: one pose for every trial instead. stiffness [N/m], damping [N s/m]
     and friction: a compliant contact as the ball's (the compliance of the robot and the object in series;
     unset: PyBullet's rigid contact).
     """
 
-    shape: Literal["box", "cylinder"]
-    size: tuple[float, ...] = bounded(gt=0, le=10)
+    shape: Literal["box", "cylinder", "mesh"]
+    size: tuple[float, ...] = bounded((), gt=0, le=10)
+    mesh: str | None = None
     resting: bool = True
     support_z: float | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
     position: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
@@ -288,18 +318,17 @@ class ObjectConfig(Config):
     friction: float = bounded(0.0, ge=0, le=10)
 
     def check(self) -> None:
-        error = size_error(self.shape, self.size)
+        _check_mesh(self.shape, self.mesh)
+        error = size_error(self.shape, _size(self.shape, self.size))
         if error:
             raise ScenarioError(error, "size")
 
-    def solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float]) -> Shape:
-        """The object's solid at a pose."""
-        return Shape(self.shape, self.size, position, rpy, "object")
-
-    @property
-    def half_height(self) -> float:
-        """[m] how far above its support an upright object's centre is."""
-        return float(self.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents[2])
+    def solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float], base_dir: Path) -> Shape:
+        """The object's solid at a pose (a mesh's file read from ``base_dir``)."""
+        try:
+            return solid_shape(self.shape, self.size, self.mesh, base_dir, position, rpy, "object")
+        except ScenarioError as exc:
+            raise exc.within("object") from None
 
 
 def _per_joint(values: tuple[float, ...], field: str) -> None:
@@ -882,7 +911,7 @@ class Scenario(Config):
         if tracking and self.belief.point_dof is None:
             raise ScenarioError("needed by a belief over an object's pose (where on the robot a touch is: a "
                                 "bivariate t)", "belief.point_dof")
-        half = o.solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents
+        half = self.object_solid((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).half_extents
         extents = [u - lo for lo, u in zip(box.lower, box.upper)]
         # drawn upright: its footprint's diagonal within the box's floor; free: its bounding ball within the box
         across, room = (2 * math.hypot(half[0], half[1]), min(extents[:2])) if o.resting else \
@@ -900,6 +929,10 @@ class Scenario(Config):
                 if inside < 0:
                     raise ScenarioError(f"the object at {list(o.position)} has its centre inside a known obstacle",
                                         "object.position")
+
+    def object_solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float]) -> Shape:
+        """The hidden object's solid (``[object]``) at a pose (a mesh's file read from ``base_dir``)."""
+        return self.object.solid(position, rpy, self.base_dir)
 
     def obstacle_shapes(self) -> tuple[Shape, ...]:
         """The known obstacles' solids in the world (their model files read from ``base_dir``, once)."""

@@ -208,7 +208,7 @@ OBSTACLE_SAFETY_M = 0.02
 
 
 @numba.njit(cache=True, nogil=True)
-def obstacle_distances(starts, local, centres, radii, rot, origin, kinds, sizes, rotations, positions, reach,
+def obstacle_distances(starts, local, centres, radii, rot, origin, kinds, sizes, rotations, positions, field, reach,
                        out_distance, out_point):
     """For each link a (1-based) and packed shape k (:func:`wbloc.shapes.packed`): the least signed distance of
     a's surface samples to k, and its sample's index, into ``out_distance[a - 1, k]``, ``out_point[a - 1, k]``
@@ -219,11 +219,12 @@ def obstacle_distances(starts, local, centres, radii, rot, origin, kinds, sizes,
         r = rot[a]
         for k in range(kinds.size):
             out_distance[a, k], out_point[a, k] = reach, -1
-            if shape_distance(kinds[k], sizes[k], rotations[k], positions[k], c[0], c[1], c[2]) - radii[a] > reach:
+            gap = shape_distance(kinds[k], sizes[k], rotations[k], positions[k], field, c[0], c[1], c[2])
+            if gap - radii[a] > reach:
                 continue
             for m in range(starts[a], starts[a + 1]):
                 x, y, z = local[m, 0], local[m, 1], local[m, 2]
-                d = shape_distance(kinds[k], sizes[k], rotations[k], positions[k],
+                d = shape_distance(kinds[k], sizes[k], rotations[k], positions[k], field,
                                    r[0, 0] * x + r[0, 1] * y + r[0, 2] * z + origin[a, 0],
                                    r[1, 0] * x + r[1, 1] * y + r[1, 2] * z + origin[a, 1],
                                    r[2, 0] * x + r[2, 1] * y + r[2, 2] * z + origin[a, 2])
@@ -238,7 +239,7 @@ DAMPER_PASSES = 8
 
 @numba.njit(cache=True, nogil=True)
 def obstacle_damped_velocity(q_dot, distance, index, local, rot, origin, axes, kinds, sizes, rotations, positions,
-                             reach, safety, damper):
+                             field, reach, safety, damper):
     """The velocity damper of the module docstring against the known obstacles, on ``q_dot`` (7,) in place:
     for each (link a, shape k) within ``reach``, p the sample ``index`` nearest k, n the shape's outward
     normal there (its distance's central difference), d_dot = g . q_dot with g_j = z_j . ((p - o_j) x n)
@@ -262,8 +263,9 @@ def obstacle_damped_velocity(q_dot, distance, index, local, rot, origin, axes, k
             hi, lo = p.copy(), p.copy()
             hi[i] += step
             lo[i] -= step
-            n[i] = (shape_distance(kinds[k], sizes[k], rotations[k], positions[k], hi[0], hi[1], hi[2])
-                    - shape_distance(kinds[k], sizes[k], rotations[k], positions[k], lo[0], lo[1], lo[2])) / (2 * step)
+            up = shape_distance(kinds[k], sizes[k], rotations[k], positions[k], field, hi[0], hi[1], hi[2])
+            down = shape_distance(kinds[k], sizes[k], rotations[k], positions[k], field, lo[0], lo[1], lo[2])
+            n[i] = (up - down) / (2 * step)
         size = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         floors[c] = -(flat[f] - safety) / damper
         if size < 1e-9:

@@ -1,10 +1,11 @@
 """A belief over the pose of an object resting on a known support: its position on the plane and its yaw.
 
-The object (a box, or an upright cylinder, of known size) stands on the plane z = ``support_z``; its pose
-theta = (x, y, yaw) is unknown, uniform a priori over the poses that keep it in the target box (its
-footprint's diagonal inside, as the trial draws it) and out of the known obstacles. The yaw is known only
-up to the object's symmetry (a period of pi for a box, pi/2 for a square one; a cylinder has none, and no
-yaw is kept). Every update uses only the robot's model and its own detections:
+The object (a box, an upright cylinder, or a mesh as its file stands, of known size) stands on the plane
+z = ``support_z``; its pose theta = (x, y, yaw) is unknown, uniform a priori over the poses that keep it in
+the target box (its footprint's diagonal inside, as the trial draws it) and out of the known obstacles. The
+yaw is known only up to the object's symmetry (a period of pi for a box, pi/2 for a square one; a cylinder
+has none, and no yaw is kept; a mesh is taken to have none: a full turn). A mesh's signed distance is its
+grid's (:mod:`wbloc.meshes`), and a ray meets it by sphere tracing that grid. Every update uses only the robot's model and its own detections:
 
 - **free space**: every control tick, the cells of a grid of ``VOXEL_M`` over where the object may stand
   that lie wholly inside a link by at least the penetration a touch needs (the links' distance grids'
@@ -49,6 +50,7 @@ from wbloc.sensing.belief import (NOTICED_M, REDRAW_GAP, REDRAW_HELD, SHELLS, Li
 from wbloc.sensing.clearance import OBSTACLE_SAFETY_M
 from wbloc.sensing.isolation import SurfacePoints
 from wbloc.sensing.manifold import ManifoldModel, squared_length
+from wbloc.meshes import grid_distance
 from wbloc.shapes import Shape, packed, scene_distance, shape_distance
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -77,6 +79,10 @@ YAW_FROM_BELIEF, YAW_DRAW_FLOOR_RAD = 0.5, math.radians(3.0)
 ENTROPY_YAW_RAD = math.radians(20.0)
 #: Particles not yet lowered are tested against the free cells every this many control ticks.
 CHECK_EVERY = 5
+#: A ray meets a mesh where its distance falls below TRACE_M [m], found in at most TRACE_STEPS steps.
+TRACE_M, TRACE_STEPS = 2e-4, 200
+#: The kinds of object a pose belief holds.
+POSE_KINDS = ("box", "cylinder", "mesh")
 
 
 @_jit
@@ -104,29 +110,30 @@ def _cells_held(x, y, c, s, z0, local, free, blocked, first, cell, dims, free_on
 
 
 @_jit
-def touch_contact(kind, size, rot, position, patch, start, stop, near):
+def touch_contact(kind, size, field, rot, position, patch, start, stop, near):
     """Where the posed object meets the patch's points patch[start:stop]: (the least signed distance, the index
-    of the point that has it), over the points within ``near`` of the object's centre; (inf, -1) if none is."""
+    of the point that has it), over the points within ``near`` of the object's centre; (inf, -1) if none is.
+    The object: packed ``kind``, ``size`` and the meshes' grids ``field`` (:func:`~wbloc.shapes.packed`)."""
     best, at = np.inf, -1
     for m in range(start, stop):
         dx, dy, dz = patch[m, 0] - position[0], patch[m, 1] - position[1], patch[m, 2] - position[2]
         if dx * dx + dy * dy + dz * dz > near * near:
             continue
-        d = shape_distance(kind, size, rot, position, patch[m, 0], patch[m, 1], patch[m, 2])
+        d = shape_distance(kind, size, rot, position, field, patch[m, 0], patch[m, 1], patch[m, 2])
         if d < best:
             best, at = d, m
     return best, at
 
 
 @_jit
-def pose_log_posterior(poses, kind, size, z0, local, free, blocked, first, cell, dims, prior_lo, prior_hi,
+def pose_log_posterior(poses, kind, size, field, z0, local, free, blocked, first, cell, dims, prior_lo, prior_hi,
                        log_miss, patch, patch_start, points, near, offset, scale, dof, point_std, point_dof,
                        outlier, spurious, volume):
     """log of the prior times free space times every touch's likelihood (module docstring), up to a constant,
     at poses (N, 3) (x, y, yaw); and (N,) whether each holds a free cell. The object: packed ``kind``,
-    ``size`` (:func:`~wbloc.shapes.packed`), centre height z0, its points ``local`` (S, 3), its surface within
-    ``near`` of its centre; the cells: free, blocked (flat, C order over dims, centres from first, ``cell``
-    apart); touch t: its patch patch[patch_start[t]:patch_start[t + 1]] and isolated point points[t]."""
+    ``size``, ``field`` (:func:`~wbloc.shapes.packed`), centre height z0, its points ``local`` (S, 3), its
+    surface within ``near`` of its centre; the cells: free, blocked (flat, C order over dims, centres from
+    first, ``cell`` apart); touch t: its patch patch[patch_start[t]:patch_start[t + 1]] and isolated point points[t]."""
     n = poses.shape[0]
     out = np.empty(n)
     swept = np.zeros(n, dtype=np.bool_)
@@ -149,7 +156,7 @@ def pose_log_posterior(poses, kind, size, z0, local, free, blocked, first, cell,
         rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1] = c, -s, s, c
         position[0], position[1], position[2] = x, y, z0
         for t in range(points.shape[0]):
-            gap, at = touch_contact(kind, size, rot, position, patch, patch_start[t], patch_start[t + 1], near)
+            gap, at = touch_contact(kind, size, field, rot, position, patch, patch_start[t], patch_start[t + 1], near)
             likelihood = spurious / volume
             if at >= 0:
                 z = (gap - offset) / scale
@@ -221,15 +228,27 @@ def touch_draw_density(poses, surface, point, jitter):
 
 
 @_jit
-def ray_hits(poses, kind, size, z0, origin, direction, reach):
+def ray_hits(poses, kind, size, field, z0, origin, direction, reach):
     """(N,) how far along the ray origin + t direction (3,), unit, it meets the object at each pose (packed
-    ``kind``, ``size``; centre height z0); ``reach`` if not within it."""
+    ``kind``, ``size``, ``field``; centre height z0); ``reach`` if not within it. A mesh's by sphere tracing
+    its distance grid to within TRACE_M."""
     out = np.full(poses.shape[0], reach)
     for p in range(poses.shape[0]):
         c, s = math.cos(poses[p, 2]), math.sin(poses[p, 2])
         ox, oy, oz = origin[0] - poses[p, 0], origin[1] - poses[p, 1], origin[2] - z0
         o = (c * ox + s * oy, -s * ox + c * oy, oz)
         d = (c * direction[0] + s * direction[1], -s * direction[0] + c * direction[1], direction[2])
+        if kind == 3:
+            t = 0.0
+            for _ in range(TRACE_STEPS):
+                gap = grid_distance(field, size, o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2])
+                if gap <= TRACE_M:
+                    out[p] = t
+                    break
+                t += gap
+                if t >= reach:
+                    break
+            continue
         if kind == 0:  # the slabs of the box
             near, far = 0.0, reach
             for k in range(3):
@@ -271,8 +290,12 @@ def object_points(solid: Shape, spacing: float = SAMPLE_M) -> np.ndarray:
     counts = np.maximum(1, np.ceil(2 * half / spacing).astype(int))
     axes = [-half[k] + (np.arange(counts[k]) + 0.5) * (2 * half[k] / counts[k]) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    origin = Shape(solid.kind, solid.size)
-    return np.ascontiguousarray(grid[scene_distance([origin], grid) <= 0.0])
+    return np.ascontiguousarray(grid[scene_distance([_upright(solid)], grid) <= 0.0])
+
+
+def _upright(solid: Shape) -> Shape:
+    """The object at the origin, upright."""
+    return Shape(solid.kind, solid.size, mesh=solid.mesh)
 
 
 def object_surface(solid: Shape, spacing: float = SURFACE_M) -> np.ndarray:
@@ -284,6 +307,8 @@ def object_surface(solid: Shape, spacing: float = SURFACE_M) -> np.ndarray:
         n = max(1, int(math.ceil(length / spacing)))
         return -0.5 * length + (np.arange(n) + 0.5) * (length / n)
 
+    if solid.kind == "mesh":
+        return _mesh_surface(solid, spacing)
     heights = steps(2 * half[2])
     parts = []
     if solid.kind == "cylinder":
@@ -308,6 +333,18 @@ def object_surface(solid: Shape, spacing: float = SURFACE_M) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(parts))
 
 
+def _mesh_surface(solid: Shape, spacing: float) -> np.ndarray:
+    """A mesh's :func:`object_surface`: area-uniform samples, about ``spacing`` apart (seeded: the same for the
+    same mesh), but for those on faces that look down from its bottom."""
+    import trimesh
+
+    mesh = solid.mesh_data.trimesh()
+    count = max(64, int(round(float(mesh.area) / spacing**2)))
+    points, faces = trimesh.sample.sample_surface(mesh, count, seed=np.random.default_rng(0))
+    bottom = (np.asarray(mesh.face_normals)[faces, 2] < -0.99) & (points[:, 2] < -solid.half_extents[2] + 1e-6)
+    return np.ascontiguousarray(points[~bottom], dtype=float)
+
+
 def wrap(angle: np.ndarray | float, period: float) -> np.ndarray:
     """Angles [rad] wrapped into [-period / 2, period / 2)."""
     return (np.asarray(angle) + 0.5 * period) % period - 0.5 * period
@@ -327,17 +364,19 @@ class PoseBelief:
                  miss_probability: float, particles: int, rng: np.random.Generator, tolerance_m: float,
                  tolerance_deg: float, repeat: float, obstacles: Sequence[Shape] = (),
                  noticed: float = NOTICED_M) -> None:
-        if solid.kind not in ("box", "cylinder"):
-            raise ValueError(f"a pose belief holds a box or a cylinder, not a {solid.kind}")
+        if solid.kind not in POSE_KINDS:
+            raise ValueError(f"a pose belief holds a box, a cylinder or a mesh, not a {solid.kind}")
         self.model, self.grid, self.distances, self.manifold = model, grid, distances, manifold
         self.miss_probability, self.n_particles, self.rng, self.repeat = miss_probability, particles, rng, repeat
         self.tolerance_m, self.tolerance_rad = tolerance_m, math.radians(tolerance_deg)
         self.obstacles, self._surface = tuple(obstacles), surface
         half = solid.half_extents
         self.solid, self.support_z = solid, support_z
-        #: The object's centre height [m]; its symmetry period in yaw [rad] (0: a cylinder, no yaw kept).
+        #: The object's centre height [m]; its symmetry period in yaw [rad] (0: a cylinder, no yaw kept; a
+        #: mesh: none assumed, a full turn).
         self.z0 = support_z + float(half[2])
-        self.period = 0.0 if solid.kind == "cylinder" else math.pi / 2 if abs(half[0] - half[1]) < 1e-9 else math.pi
+        self.period = 0.0 if solid.kind == "cylinder" else 2 * math.pi if solid.kind == "mesh" else \
+            math.pi / 2 if abs(half[0] - half[1]) < 1e-9 else math.pi
         #: A box of unequal sides: the quarter turns' shift (hx - hy) [m], else 0 (no quarter turn).
         self._flip = abs(float(half[0] - half[1])) if self.period == math.pi else 0.0
         #: The probes' ball: the object's smallest half-width (they aim this far in) and its bounding radius.
@@ -349,7 +388,8 @@ class PoseBelief:
         self._prior = (np.ascontiguousarray(lo), np.ascontiguousarray(hi))
         self.prior_box = Box((float(lo[0]), float(lo[1]), self.z0), (float(hi[0]), float(hi[1]), self.z0))
         self._volume = float(np.prod(hi - lo)) * (self.period or 1.0)
-        self._kind, self._size = (v[0] for v in packed([Shape(solid.kind, solid.size)])[:2])
+        kinds, sizes, _, _, self._field = packed([_upright(solid)])
+        self._kind, self._size = kinds[0], sizes[0]
         self._local = object_points(solid)
         self._outside = object_surface(solid)
         # the free-space cells: over the whole target box's floor, from the support to the object's top
@@ -401,9 +441,9 @@ class PoseBelief:
         start = np.cumsum([0] + [len(p) for p in patches]).astype(np.int64)
         points = np.array([p for p, _ in self.evidence]).reshape(-1, 3)[:len(patches)]
         m = self.manifold
-        return pose_log_posterior(poses, self._kind, self._size, self.z0, self._local, self._free, self._blocked,
-                                  self._first, VOXEL_M, self._dims, *self._prior, math.log(self.miss_probability),
-                                  patch, start, points, near, m.surface_offset, m.surface_std, m.surface_dof,
+        return pose_log_posterior(poses, self._kind, self._size, self._field, self.z0, self._local, self._free,
+                                  self._blocked, self._first, VOXEL_M, self._dims, *self._prior,
+                                  math.log(self.miss_probability), patch, start, points, near, m.surface_offset, m.surface_std, m.surface_dof,
                                   m.point_std, m.point_dof, m.outlier, m.spurious, self._volume)
 
     def _prior_draws(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -531,13 +571,13 @@ class PoseBelief:
         return np.ascontiguousarray(self._outside[near] if near.any() else self._outside)
 
     def _yaw_law(self) -> tuple[np.ndarray, float] | None:
-        """The centres (the belief's mean yaw, and a quarter turn from it unless a quarter turn is a symmetry)
+        """The centres (the belief's mean yaw, and for a box of unequal sides a quarter turn from it)
         and the std [rad] a touch's draws take their yaw about, with YAW_FROM_BELIEF; None without a yaw."""
         if not self.period:
             return None
         mean = self.yaw
         spread = math.sqrt(float(weighted_sum(self.weights, wrap(self.poses[:, 2] - mean, self.period) ** 2)))
-        centres = np.array([mean]) if self.period < math.pi else np.array([mean, mean + 0.5 * math.pi])
+        centres = np.array([mean, mean + 0.5 * math.pi]) if self._flip else np.array([mean])
         return wrap(centres, self.period), min(max(2.0 * spread, YAW_DRAW_FLOOR_RAD), 0.25 * self.period)
 
     def _yaw_density(self, law: tuple[np.ndarray, float] | None, yaw: np.ndarray) -> np.ndarray:
@@ -787,7 +827,8 @@ class PoseBelief:
         w = self.weights / self.weights.sum()
         out = []
         for u in directions:
-            t = ray_hits(self.poses, self._kind, self._size, self.z0, np.ascontiguousarray(centre + stand * u),
+            t = ray_hits(self.poses, self._kind, self._size, self._field, self.z0,
+                         np.ascontiguousarray(centre + stand * u),
                          np.ascontiguousarray(-u), travel)
             dt = t - float(weighted_sum(w, t))
             cross = weighted_sum(w, scaled * dt[:, None])

@@ -296,7 +296,17 @@ class World(ClientOwner):
         return body_id
 
     def add_solid(self, shape: Shape, colour: Sequence[float] = (0.8, 0.9, 0.2, 1.0)) -> int:
-        """Add an immovable (mass-0) body of ``shape``'s solid at its pose; returns its body id."""
+        """Add an immovable (mass-0) body of ``shape``'s solid at its pose; returns its body id (a mesh: its
+        triangles as they are, concave included, which PyBullet allows a static body)."""
+        if shape.kind == "mesh":
+            solid = shape.mesh_data
+            geometry = dict(shapeType=pybullet.GEOM_MESH, vertices=solid.vertices.tolist(),
+                            indices=solid.faces.ravel().tolist())
+            collision = self.client.createCollisionShape(**geometry, flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH)
+            visual = self.client.createVisualShape(**geometry, rgbaColor=list(colour))
+            return self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
+                                               baseVisualShapeIndex=visual, basePosition=list(shape.position),
+                                               baseOrientation=self.client.getQuaternionFromEuler(list(shape.rpy)))
         if shape.kind == "box":
             geometry = dict(shapeType=pybullet.GEOM_BOX, halfExtents=shape.half_extents.tolist())
         elif shape.kind == "cylinder":
