@@ -15,7 +15,8 @@ from hypothesis import given, settings, strategies as st
 from wbloc import Panda, load_scenario
 from wbloc.cli import main
 from wbloc.experiments import SCENARIO_DIR, builders
-from wbloc.meshes import GRID_PAD_M, MAX_FACES, grid_distance, mesh_distance, mesh_solid, read_mesh
+from wbloc.meshes import (GRID_PAD_M, MAX_FACES, MAX_GRID_NODES, grid_distance, mesh_distance, mesh_distance_fast,
+                          mesh_solid, read_mesh)
 from wbloc.models import MODEL_DIR, urdf_shapes
 from wbloc.shapes import Shape, packed, shape_distance, signed_distance
 
@@ -192,3 +193,69 @@ def test_a_known_bracket_pose_is_recovered_from_synthetic_touches() -> None:
     assert error < 0.004 and belief.angle_error_deg(2.4) < 4.0
     assert belief.contains(np.array(truth.position), 2.4)
     assert belief.angle_error_deg(2.4 + math.pi) > 170.0  # no symmetry: half a turn is wrong
+
+
+def test_a_grazing_ray_runs_along_a_face_to_the_wall_it_meets() -> None:
+    """Along the bracket's inner face, 0.3 mm off it, from 10 cm out: it meets the other leg's inner face."""
+    from wbloc.sensing.pose import ray_hits
+
+    kinds, sizes, _, _, field = packed([Shape("mesh", UNIT, mesh=BRACKET)])
+    origin = np.array([0.10, -0.015 + 0.0003, 0.2])  # the inner corner at (-0.03, -0.015) about the centre
+    t = ray_hits(np.zeros((1, 3)), kinds[0], sizes[0], field, 0.2, origin, np.array([-1.0, 0.0, 0.0]), 0.3)
+    assert t[0] == pytest.approx(0.13, abs=mesh_solid(BRACKET, UNIT).spacing)  # the grid's error near a corner
+
+
+def test_the_compiled_exact_distance_is_numpys() -> None:
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=2)
+    for vertices, faces in ((np.asarray(ball.vertices) * 0.05, np.asarray(ball.faces)),
+                            (mesh_solid(BRACKET, UNIT).vertices, mesh_solid(BRACKET, UNIT).faces)):
+        points = np.random.default_rng(2).uniform(-0.1, 0.1, (3000, 3))
+        np.testing.assert_allclose(mesh_distance_fast(vertices, faces, points), mesh_distance(vertices, faces, points),
+                                   rtol=0, atol=1e-12)
+
+
+def test_a_solid_wound_against_itself_or_inside_out_in_part_is_refused(tmp_path) -> None:
+    import trimesh
+
+    cube = trimesh.creation.box((0.1, 0.1, 0.1))
+    flipped = cube.faces.copy()
+    flipped[:2] = flipped[:2, ::-1]  # one side turned
+    inverted = trimesh.creation.box((0.04, 0.04, 0.04))
+    inverted.apply_translation((0.2, 0.0, 0.0))
+    two = trimesh.util.concatenate([cube, trimesh.Trimesh(inverted.vertices, inverted.faces[:, ::-1])])
+    for name, vertices, faces, says in (("side", cube.vertices, flipped, "wound against their neighbours"),
+                                        ("two", two.vertices, two.faces, "inside out, or a cavity")):
+        path = tmp_path / f"{name}.obj"
+        path.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
+                                  + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]) + "\n")
+        with pytest.raises(ValueError, match=says):
+            read_mesh(path)
+
+
+def test_the_grid_refines_for_a_thin_plate_and_refuses_a_flat_one(tmp_path) -> None:
+    import trimesh
+
+    plate = tmp_path / "plate.stl"
+    trimesh.creation.box((0.08, 0.08, 0.0015)).export(plate)
+    solid = mesh_solid(str(plate), UNIT)
+    assert solid.spacing < 0.0015 and solid.signed_distance(np.zeros((1, 3)))[0] < -0.0005
+    with pytest.raises(ValueError, match="too thin"):
+        mesh_solid(BRACKET, (1.0, 1.0, 1e-9))
+    big = mesh_solid(BRACKET, (50.0, 50.0, 50.0))  # 6 m across: a coarser grid, within its bound
+    assert big.values.size <= MAX_GRID_NODES and big.spacing > 0.004
+
+
+def test_a_hidden_part_is_drawn_clear_of_a_known_mesh() -> None:
+    """PyBullet finds no contact between two concave meshes: the placement tests the part's hull."""
+    from wbloc.experiments.localization import LocalizationTrial
+    from wbloc.sensing.pose import object_points
+    from wbloc.shapes import scene_distance
+
+    s = load_scenario(SCENARIO_DIR / "parts.toml")
+    arch = [shape for shape in s.obstacle_shapes() if shape.kind == "mesh"]
+    for trial in (3, 17, 19, 48):  # drawn into the arch when the placement tested the part's own triangles
+        with LocalizationTrial(s, "ee", trial) as t:
+            inside = object_points(t.solid) @ t.solid.rotation.T + np.array(t.solid.position)
+            assert scene_distance(arch, inside).min() > 0.0

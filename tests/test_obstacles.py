@@ -294,6 +294,39 @@ def test_an_object_inside_an_obstacle_or_free_with_a_belief_is_refused_in_one_li
         load_scenario(table, base_dir=SCENARIO_DIR)
 
 
+@pytest.mark.parametrize("scenario,model", [("table", "can.urdf"), ("shelf", "box.urdf"), ("parts", "bracket.urdf")])
+def test_an_objects_model_file_is_its_shape_trial_for_trial(scenario: str, model: str) -> None:
+    from wbloc.experiments.trial import run_trial
+
+    table = load_scenario(SCENARIO_DIR / f"{scenario}.toml").to_dict()
+    table["world"]["budget_s"] = 1.5
+    shape = load_scenario(table, base_dir=SCENARIO_DIR)
+    for key in ("shape", "size", "mesh"):
+        table["object"].pop(key, None)
+    table["object"]["urdf"] = f"../urdf/{model}"
+    modelled = load_scenario(table, base_dir=SCENARIO_DIR)
+    assert modelled.object_solid((0.5, 0.0, 0.3), (0.0, 0.0, 0.4)) == shape.object_solid((0.5, 0.0, 0.3), (0.0, 0.0, 0.4))
+    assert run_trial(modelled, "ee", 3).to_dict() == run_trial(shape, "ee", 3).to_dict()
+
+
+@pytest.mark.parametrize("edit,says", [
+    ({"urdf": "../urdf/table.urdf"}, "object.urdf: .* one box, cylinder or mesh, not 5 collision shapes"),
+    ({"urdf": "../urdf/can.urdf", "shape": "box"}, "object: give either shape"),
+    ({"urdf": "../urdf/can.urdf", "size": [0.1]}, "object.size: size and mesh are the model file's"),
+    ({"urdf": "../urdf/none.urdf"}, "object.urdf: .* cannot read"),
+    ({"shape": "mesh"}, "object.mesh: shape = \"mesh\" needs its file"),
+    ({"shape": "box", "size": [0.1, 0.1, 0.1], "mesh": "part.obj"}, "object.mesh: is a mesh's file: give it with"),
+])
+def test_a_bad_object_model_is_refused_in_one_line_naming_the_field(edit: dict, says: str) -> None:
+    table = load_scenario(SCENARIO_DIR / "table.toml").to_dict()
+    for key in ("shape", "size"):
+        table["object"].pop(key)
+    table["object"].update(edit)
+    with pytest.raises(ScenarioError, match=says) as refused:
+        load_scenario(table, base_dir=SCENARIO_DIR)
+    assert "\n" not in str(refused.value)
+
+
 def test_a_ball_placed_inside_an_obstacle_is_refused() -> None:
     table = load_scenario(SCENARIO_DIR / "localization.toml").to_dict()
     table["obstacles"] = [{"shape": "box", "size": [0.2, 0.2, 0.2], "position": [0.5, 0.0, 0.3]}]

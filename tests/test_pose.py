@@ -221,12 +221,10 @@ def test_the_entropy_falls_from_the_priors_volume_as_touches_come(model) -> None
                                             ("mesh", (1.0, 1.0, 1.0), str(MODEL_DIR / "meshes" / "bracket.obj"))])
 def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size, mesh) -> None:
     from wbloc.shapes import packed
-    from wbloc.sensing.pose import TRACE_M, ray_hits
+    from wbloc.sensing.pose import TRACE_M, TRACE_STEP_M, ray_hits
     rng = np.random.default_rng(4)
     poses = np.column_stack([rng.uniform(-0.03, 0.03, 60), rng.uniform(-0.03, 0.03, 60), rng.uniform(-3, 3, 60)])
     kinds, sizes, _, _, field = packed([Shape(kind, size, mesh=mesh)])
-    # a mesh's by sphere tracing its grid to TRACE_M: where marching meets that distance
-    level, tolerance = (TRACE_M, 1e-3) if mesh else (0.0, 2e-5)
     k, s = kinds[0], sizes[0]
     steps = np.linspace(0.0, 0.3, 30001)
     for _ in range(5):
@@ -236,8 +234,19 @@ def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size, mesh)
         hits = ray_hits(poses, k, s, field, 0.2, origin, direction, 0.3)
         for (x, y, yaw), t in zip(poses, hits):
             solid = Shape(kind, size, (x, y, 0.2), (0.0, 0.0, yaw), mesh=mesh)
-            inside = np.flatnonzero(signed_distance(solid, origin + steps[:, None] * direction) <= level)
-            assert t == pytest.approx(steps[inside[0]] if len(inside) else 0.3, abs=tolerance)
+            d = signed_distance(solid, origin + steps[:, None] * direction)
+            enters = np.flatnonzero(d <= 0.0)
+            if mesh is None:
+                assert t == pytest.approx(steps[enters[0]] if len(enters) else 0.3, abs=2e-5)
+                continue
+            # sphere tracing the grid: where the ray comes within TRACE_M, by steps of at least TRACE_STEP_M (a
+            # graze closer than TRACE_M may be stepped over; an entry is not)
+            near = np.flatnonzero(d <= TRACE_M)
+            if t < 0.3:
+                assert len(near) and steps[near[0]] - 1e-4 <= t <= (steps[enters[0]] if len(enters) else 0.3) \
+                    + TRACE_STEP_M and d[np.searchsorted(steps, t)] <= TRACE_M + TRACE_STEP_M
+            else:
+                assert not len(enters)
 
 
 def test_the_occupancy_is_every_particles_footprint_spread_on_the_grid(model) -> None:

@@ -493,7 +493,8 @@ def main(args: argparse.Namespace) -> int:
                           ("mesh_belief_single_thread", f"{MESH_SCENARIO} (the bracket's pose; a mesh obstacle)")):
             p = r[key]
             print(f"  {BELIEF_VARIANT} of {what}, 1 thread: {p['realtime_factor']:.1f}x real time, the belief "
-                  f"{p['belief_us_per_tick']:.0f} us, the obstacle margin {p['clearance_us_per_tick']:.0f} us per tick")
+                  f"{p['belief_us_per_tick']:.0f} us, the margins (its links', the obstacles') "
+                  f"{p['clearance_us_per_tick'] or 0.0:.0f} us per tick")
         if r["isolation_ms_per_detection"] is not None:
             print(f"  contact isolation, once per detection: {r['isolation_ms_per_detection']:.1f} ms")
         return 0

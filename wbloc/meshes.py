@@ -31,8 +31,14 @@ from wbloc.files import read_user_file
 MAX_MESH_BYTES = 20_000_000
 MAX_FACES = 5000
 #: The distance grid's spacing: the mesh's largest extent over GRID_NODES, at most GRID_SPACING_M [m]; its
-#: padding beyond the mesh's bounding box [m].
-GRID_NODES, GRID_SPACING_M, GRID_PAD_M = 48, 0.004, 0.03
+#: padding beyond the mesh's bounding box: GRID_PAD_M [m], at most PAD_NODES nodes.
+GRID_NODES, GRID_SPACING_M, GRID_PAD_M, PAD_NODES = 48, 0.004, 0.03, 12
+#: The most nodes a grid may have (a larger mesh's spacing grows to keep within them), and the most
+#: node-triangle pairs its exact distances may take (beyond them the mesh is refused: about a minute).
+MAX_GRID_NODES, MAX_GRID_WORK = 1_000_000, 1_000_000_000
+#: The grid must resolve the solid: points THIN_SAMPLES on its surface, a node's spacing in along their faces'
+#: normals, lie inside it (else the spacing is halved, down to MIN_SPACING_M [m], then the mesh is refused).
+THIN_SAMPLES, MIN_SPACING_M = 2000, 0.0005
 #: Point-triangle pairs per numpy block of :func:`mesh_distance`.
 BLOCK_PAIRS = 2_000_000
 
@@ -79,8 +85,13 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"has {len(mesh.faces)} triangles, more than {MAX_FACES} (simplify it)")
     if not mesh.is_watertight:
         raise ValueError("is not watertight (a solid's surface must be closed)")
+    if not mesh.is_winding_consistent:
+        raise ValueError("has faces wound against their neighbours' (a solid's must agree)")
     vertices, faces = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
-    if _volume(vertices, faces) < 0:
+    volumes = [_volume(np.asarray(b.vertices), np.asarray(b.faces)) for b in mesh.split(only_watertight=False)]
+    if min(volumes) < 0 < max(volumes):
+        raise ValueError("has a body wound inside out, or a cavity (a solid of bodies each wound outward)")
+    if volumes[0] < 0:
         faces = faces[:, ::-1]
     return np.ascontiguousarray(vertices), np.ascontiguousarray(faces)
 
@@ -137,6 +148,71 @@ def _solid_angles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(det, den)
 
 
+@numba.njit(cache=True, nogil=True)
+def mesh_distance_fast(vertices, faces, points):
+    """:func:`mesh_distance`, compiled (the grid's exact distances): per point, the nearest triangle's distance
+    (Ericson's closest point on a triangle) and the winding number (van Oosterom and Strackee's solid angles)."""
+    out = np.empty(points.shape[0])
+    for p in range(points.shape[0]):
+        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
+        best, solid = np.inf, 0.0
+        for f in range(faces.shape[0]):
+            a, b, c = vertices[faces[f, 0]], vertices[faces[f, 1]], vertices[faces[f, 2]]
+            best = min(best, _triangle_distance2_one(px, py, pz, a, b, c))
+            ax, ay, az = a[0] - px, a[1] - py, a[2] - pz
+            bx, by, bz = b[0] - px, b[1] - py, b[2] - pz
+            cx, cy, cz = c[0] - px, c[1] - py, c[2] - pz
+            la = math.sqrt(ax * ax + ay * ay + az * az)
+            lb = math.sqrt(bx * bx + by * by + bz * bz)
+            lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+            det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+            den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la \
+                + (cx * ax + cy * ay + cz * az) * lb
+            solid += 2.0 * math.atan2(det, den)
+        d = math.sqrt(best)
+        out[p] = -d if solid / (4.0 * math.pi) > 0.5 else d
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _triangle_distance2_one(px, py, pz, a, b, c):
+    """The squared distance of a point to the triangle (a, b, c) (Ericson, Real-Time Collision Detection 5.1.5)."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    apx, apy, apz = px - a[0], py - a[1], pz - a[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = a[0], a[1], a[2]
+    else:
+        bpx, bpy, bpz = px - b[0], py - b[1], pz - b[2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - c[0], py - c[1], pz - c[2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = b[0], b[1], b[2]
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            t = d1 / (d1 - d3)
+            qx, qy, qz = a[0] + t * abx, a[1] + t * aby, a[2] + t * abz
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = c[0], c[1], c[2]
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            t = d2 / (d2 - d6)
+            qx, qy, qz = a[0] + t * acx, a[1] + t * acy, a[2] + t * acz
+        elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx, qy, qz = b[0] + t * (c[0] - b[0]), b[1] + t * (c[1] - b[1]), b[2] + t * (c[2] - b[2])
+        else:
+            denom = 1.0 / (va + vb + vc)
+            v, w = vb * denom, vc * denom
+            qx, qy, qz = a[0] + abx * v + acx * w, a[1] + aby * v + acy * w, a[2] + abz * v + acz * w
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    return dx * dx + dy * dy + dz * dz
+
+
 def interpolate(values: np.ndarray, lower: np.ndarray, spacing: float, half: np.ndarray, points: np.ndarray
                 ) -> np.ndarray:
     """(N,) the grid ``values`` interpolated trilinearly at points (N, 3); outside the grid, the larger of the
@@ -190,6 +266,33 @@ def grid_distance(field, meta, x, y, z):
     return out
 
 
+def _counts(half: np.ndarray, spacing: float) -> np.ndarray:
+    """Nodes per axis of the grid over the half-widths ``half`` and its padding."""
+    pad = min(GRID_PAD_M, PAD_NODES * spacing)
+    return np.ceil(2 * (half + pad) / spacing).astype(int) + 1
+
+
+def _nodes(half: np.ndarray, spacing: float) -> float:
+    return float(np.prod(_counts(half, spacing).astype(float)))
+
+
+def _resolving(vertices: np.ndarray, faces: np.ndarray, half: np.ndarray, spacing: float) -> float:
+    """``spacing``, halved until THIN_SAMPLES points on the surface, that far in along their faces' normals,
+    lie inside the solid; a ValueError when it falls below MIN_SPACING_M or the grid outgrows MAX_GRID_NODES
+    first."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    points, index = trimesh.sample.sample_surface(mesh, THIN_SAMPLES, seed=np.random.default_rng(0))
+    normals = np.asarray(mesh.face_normals)[index]
+    while spacing >= MIN_SPACING_M and _nodes(half, spacing) <= MAX_GRID_NODES:
+        if np.all(mesh_distance_fast(vertices, faces, points - spacing * normals) < 0.0):
+            return spacing
+        spacing /= 2
+    raise ValueError(f"has parts too thin for a distance grid of at most {MAX_GRID_NODES:.0e} nodes, "
+                     f"{MIN_SPACING_M * 1000:g} mm apart, to hold (scale it up, or thicken them)")
+
+
 def mesh_centre(path: str, scale: tuple[float, float, float]) -> np.ndarray:
     """(3,) [m] the centre of the scaled mesh's bounding box in its file's frame (where its solid's frame is)."""
     return mesh_solid(path, scale).centre
@@ -206,23 +309,27 @@ def mesh_solid(path: str, scale: tuple[float, float, float]) -> MeshSolid:
     centre = 0.5 * (lo + hi)
     vertices = np.ascontiguousarray(vertices - centre)
     half = 0.5 * (hi - lo)
-    if np.any(half <= 0):
-        raise ValueError("is flat (a solid's mesh has a volume)")
-    spacing = min(GRID_SPACING_M, float(2 * half.max()) / GRID_NODES)
-    counts = np.ceil(2 * (half + GRID_PAD_M) / spacing).astype(int) + 1
+    spacing = max(min(GRID_SPACING_M, float(2 * half.max()) / GRID_NODES), MIN_SPACING_M)
+    while _nodes(half, spacing) > MAX_GRID_NODES:
+        spacing *= 1.25
+    spacing = _resolving(vertices, faces, half, spacing)
+    counts = _counts(half, spacing)
+    if np.prod(counts.astype(float)) * len(faces) > MAX_GRID_WORK:
+        raise ValueError(f"has {len(faces)} triangles over {np.prod(counts.astype(float)):.3g} grid nodes: its "
+                         f"distances would take too long (simplify it)")
     lower = -0.5 * spacing * (counts - 1)
 
     def build() -> dict[str, np.ndarray]:
         axes = [lower[k] + spacing * np.arange(counts[k]) for k in range(3)]
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        return {"values": mesh_distance(vertices, faces, nodes).reshape(tuple(counts))}
+        return {"values": mesh_distance_fast(vertices, faces, nodes).reshape(tuple(counts))}
 
-    key = digest([vertices, faces, spacing, tuple(counts)], [mesh_distance], ("numpy",))
+    key = digest([vertices, faces, spacing, tuple(counts)], [mesh_distance_fast], ("numpy", "numba"))
     values = cached_arrays("mesh-distance", key, build, ("values",))["values"]
     for a in (vertices, faces, half, values, lower, centre):
         a.setflags(write=False)
     return MeshSolid(vertices, faces, half, values, lower, spacing, centre)
 
 
-__all__ = ["MAX_FACES", "MeshSolid", "grid_distance", "interpolate", "mesh_centre", "mesh_distance", "mesh_solid",
-           "read_mesh"]
+__all__ = ["MAX_FACES", "MeshSolid", "grid_distance", "interpolate", "mesh_centre", "mesh_distance",
+           "mesh_distance_fast", "mesh_solid", "read_mesh"]

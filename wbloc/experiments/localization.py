@@ -147,7 +147,8 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
                  max_tries: int = MAX_BALL_TRIES) -> Shape:
     """The hidden object's solid (``[object]``) at the scenario's pose, or at one drawn in the target box: upright
     on its support with a uniform yaw (resting) or in a uniform orientation (free), clear of the robot's start
-    and of the known ``obstacles`` (body ids) by START_CLEARANCE (a resting object: its support aside)."""
+    and of the known ``obstacles`` (body ids) by START_CLEARANCE (a resting object: its support aside; a mesh:
+    its convex hull)."""
     o, box = scenario.object, scenario.target_box()
     if o.position is not None:
         return scenario.object_solid(o.position, o.rpy)
@@ -175,7 +176,7 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
             test = replace(solid, position=(solid.position[0], solid.position[1], solid.position[2] + lift))
             if probe is not None:
                 world.remove_body(probe)
-            probe = world.add_solid(test)
+            probe = world.add_solid(test, hull=True)  # a mesh's hull: two concave meshes never meet
             if not world.closest(world.robot_id, probe, START_CLEARANCE) and \
                     not any(world.closest(probe, other, START_CLEARANCE) for other in obstacles):
                 return solid

@@ -225,6 +225,8 @@ class BallConfig(Config):
 #: (sensing.clearance.OBSTACLE_SAFETY_M) and half a cell. Its agents cannot cover that layer, whose heat pulled
 #: its links against the table and held them there (4 of 50 table.toml trials of links5-7 stalled so for 100 s).
 OBSTACLE_TARGET_CLEARANCE_M = 0.03
+
+
 @dataclass(frozen=True)
 class ObstacleConfig(Config):
     """A known object of the scene (``[[obstacles]]``): in the physics, in the robot's knowledge of its scene and
@@ -270,8 +272,10 @@ class ObstacleConfig(Config):
 
 
 def _check_mesh(shape: str | None, mesh: str | None) -> None:
-    if (shape == "mesh") != (mesh is not None):
-        raise ScenarioError("a mesh's file, for shape = \"mesh\" only", "mesh")
+    if shape == "mesh" and mesh is None:
+        raise ScenarioError("shape = \"mesh\" needs its file: mesh = \"part.obj\" (any mesh trimesh reads)", "mesh")
+    if shape != "mesh" and mesh is not None:
+        raise ScenarioError("is a mesh's file: give it with shape = \"mesh\"", "mesh")
 
 
 def _size(shape: str, size: tuple[float, ...]) -> tuple[float, ...]:
@@ -297,8 +301,10 @@ class ObjectConfig(Config):
     """The hidden object when it is not a ball (``[object]``; without it the ``[ball]`` is hidden): a rigid,
     fixed solid of ``shape`` (``box``: ``size`` its extents [m]; ``cylinder``: [radius, length], its axis its
     own z; ``mesh``: ``mesh`` a watertight mesh's file relative to the scenario's folder, ``size`` its scale,
-    default [1, 1, 1], its frame the centre of its bounding box, upright as in its file) whose pose is drawn
-    per trial in the target box, clear of the known obstacles and of the robot's start. ``resting``: it
+    default [1, 1, 1], its frame the centre of its bounding box, upright as in its file), or ``urdf``: a model
+    file of one collision shape of these kinds (relative to the scenario's folder; the bundled ``can.urdf``,
+    ``box.urdf`` and ``bracket.urdf`` in ``urdf/``; the shape's origin in it is not used: the object's frame
+    is its centre), whose pose is drawn per trial in the target box, clear of the known obstacles and of the robot's start. ``resting``: it
     stands upright on the plane z = ``support_z`` [m] (default: the target box's floor), its position on it
     and its yaw drawn uniformly; else free, its orientation drawn uniformly.
     ``position`` [m] with ``rpy`` [rad]: one pose for every trial instead. stiffness [N/m], damping [N s/m]
@@ -306,9 +312,10 @@ class ObjectConfig(Config):
     unset: PyBullet's rigid contact).
     """
 
-    shape: Literal["box", "cylinder", "mesh"]
+    shape: Literal["box", "cylinder", "mesh"] | None = None
     size: tuple[float, ...] = bounded((), gt=0, le=10)
     mesh: str | None = None
+    urdf: str | None = None
     resting: bool = True
     support_z: float | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
     position: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
@@ -318,17 +325,39 @@ class ObjectConfig(Config):
     friction: float = bounded(0.0, ge=0, le=10)
 
     def check(self) -> None:
-        _check_mesh(self.shape, self.mesh)
-        error = size_error(self.shape, _size(self.shape, self.size))
-        if error:
-            raise ScenarioError(error, "size")
+        if (self.shape is None) == (self.urdf is None):
+            raise ScenarioError("give either shape (with size) or urdf")
+        if self.urdf is not None and (self.size or self.mesh):
+            raise ScenarioError("size and mesh are the model file's: give them for a shape only",
+                                "size" if self.size else "mesh")
+        if self.shape is not None:
+            _check_mesh(self.shape, self.mesh)
+            error = size_error(self.shape, _size(self.shape, self.size))
+            if error:
+                raise ScenarioError(error, "size")
 
     def solid(self, position: tuple[float, float, float], rpy: tuple[float, float, float], base_dir: Path) -> Shape:
-        """The object's solid at a pose (a mesh's file read from ``base_dir``)."""
+        """The object's solid at a pose (a model or a mesh file read from ``base_dir``)."""
+        if self.urdf is not None:
+            return replace(_object_model(self.urdf, base_dir), position=tuple(position), rpy=tuple(rpy))
         try:
             return solid_shape(self.shape, self.size, self.mesh, base_dir, position, rpy, "object")
         except ScenarioError as exc:
             raise exc.within("object") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _object_model(urdf: str, base_dir: Path) -> Shape:
+    """The one collision shape of the object's model file, at the origin, named ``object``."""
+    try:
+        shapes = urdf_shapes(base_dir / urdf)
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"{show_value(urdf)}: {exc}", "object.urdf") from None
+    if len(shapes) != 1 or shapes[0].kind == "sphere":
+        what = f"{len(shapes)} collision shapes" if len(shapes) != 1 else "a sphere (the [ball] is the sphere case)"
+        raise ScenarioError(f"{show_value(urdf)}: an object's model holds one box, cylinder or mesh, not {what}",
+                            "object.urdf")
+    return Shape(shapes[0].kind, shapes[0].size, name="object", mesh=shapes[0].mesh)
 
 
 def _per_joint(values: tuple[float, ...], field: str) -> None:

@@ -79,8 +79,9 @@ YAW_FROM_BELIEF, YAW_DRAW_FLOOR_RAD = 0.5, math.radians(3.0)
 ENTROPY_YAW_RAD = math.radians(20.0)
 #: Particles not yet lowered are tested against the free cells every this many control ticks.
 CHECK_EVERY = 5
-#: A ray meets a mesh where its distance falls below TRACE_M [m], found in at most TRACE_STEPS steps.
-TRACE_M, TRACE_STEPS = 2e-4, 200
+#: A ray meets a mesh where its distance falls below TRACE_M [m], found in steps of its distance but at least
+#: TRACE_STEP_M [m] (a grazing ray's), at most TRACE_STEPS of them.
+TRACE_M, TRACE_STEP_M, TRACE_STEPS = 2e-4, 5e-4, 1000
 #: The kinds of object a pose belief holds.
 POSE_KINDS = ("box", "cylinder", "mesh")
 
@@ -245,7 +246,7 @@ def ray_hits(poses, kind, size, field, z0, origin, direction, reach):
                 if gap <= TRACE_M:
                     out[p] = t
                     break
-                t += gap
+                t += max(gap, TRACE_STEP_M)
                 if t >= reach:
                     break
             continue

@@ -295,14 +295,17 @@ class World(ClientOwner):
         self.obstacles[body_id] = shape.name
         return body_id
 
-    def add_solid(self, shape: Shape, colour: Sequence[float] = (0.8, 0.9, 0.2, 1.0)) -> int:
-        """Add an immovable (mass-0) body of ``shape``'s solid at its pose; returns its body id (a mesh: its
-        triangles as they are, concave included, which PyBullet allows a static body)."""
+    def add_solid(self, shape: Shape, colour: Sequence[float] = (0.8, 0.9, 0.2, 1.0), hull: bool = False) -> int:
+        """Add an immovable (mass-0) body of ``shape``'s solid at its pose; returns its body id. A mesh: its
+        triangles as they are, concave included, which PyBullet allows a static body (but two such bodies never
+        meet: PyBullet finds no contact between two concave meshes); with ``hull``, its convex hull."""
         if shape.kind == "mesh":
             solid = shape.mesh_data
             geometry = dict(shapeType=pybullet.GEOM_MESH, vertices=solid.vertices.tolist(),
                             indices=solid.faces.ravel().tolist())
-            collision = self.client.createCollisionShape(**geometry, flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH)
+            collision = self.client.createCollisionShape(**geometry, flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH) \
+                if not hull else self.client.createCollisionShape(pybullet.GEOM_MESH,
+                                                                  vertices=solid.vertices.tolist())
             visual = self.client.createVisualShape(**geometry, rgbaColor=list(colour))
             return self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
                                                baseVisualShapeIndex=visual, basePosition=list(shape.position),
