@@ -242,27 +242,22 @@ def grid_distance(field, meta, x, y, z):
     ``meta`` (lower (3), spacing, nx, ny, nz, start of the grid in ``field``, the mesh's half-widths (3))."""
     h = meta[3]
     nx, ny, nz, start = int(meta[4]), int(meta[5]), int(meta[6]), int(meta[7])
-    p = (x, y, z)
-    n = (nx, ny, nz)
-    index = [0, 0, 0]
-    frac = [0.0, 0.0, 0.0]
-    outside, to_box = 0.0, 0.0
-    for k in range(3):
-        hi = meta[k] + h * (n[k] - 1)
-        c = min(max(p[k], meta[k]), hi)
-        outside += (p[k] - c) * (p[k] - c)
-        e = max(abs(p[k]) - meta[8 + k], 0.0)
-        to_box += e * e
-        u = (c - meta[k]) / h
-        i = min(int(math.floor(u)), n[k] - 2)
-        index[k], frac[k] = i, u - i
+    cx = min(max(x, meta[0]), meta[0] + h * (nx - 1))
+    cy = min(max(y, meta[1]), meta[1] + h * (ny - 1))
+    cz = min(max(z, meta[2]), meta[2] + h * (nz - 1))
+    outside = (x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz)
+    ux, uy, uz = (cx - meta[0]) / h, (cy - meta[1]) / h, (cz - meta[2]) / h
+    i, j, k = min(int(math.floor(ux)), nx - 2), min(int(math.floor(uy)), ny - 2), min(int(math.floor(uz)), nz - 2)
+    fx, fy, fz = ux - i, uy - j, uz - k
+    base = start + (i * ny + j) * nz + k
     out = 0.0
     for corner in range(8):
         bx, by, bz = (corner >> 2) & 1, (corner >> 1) & 1, corner & 1
-        w = (frac[0] if bx else 1.0 - frac[0]) * (frac[1] if by else 1.0 - frac[1]) * (frac[2] if bz else 1.0 - frac[2])
-        out += w * field[start + ((index[0] + bx) * ny + index[1] + by) * nz + index[2] + bz]
+        w = (fx if bx else 1.0 - fx) * (fy if by else 1.0 - fy) * (fz if bz else 1.0 - fz)
+        out += w * field[base + (bx * ny + by) * nz + bz]
     if outside > 0.0:
-        return max(math.sqrt(to_box), out - math.sqrt(outside))
+        ex, ey, ez = max(abs(x) - meta[8], 0.0), max(abs(y) - meta[9], 0.0), max(abs(z) - meta[10], 0.0)
+        return max(math.sqrt(ex * ex + ey * ey + ez * ez), out - math.sqrt(outside))
     return out
 
 

@@ -116,10 +116,18 @@ def touch_contact(kind, size, field, rot, position, patch, start, stop, near):
     of the point that has it), over the points within ``near`` of the object's centre; (inf, -1) if none is.
     The object: packed ``kind``, ``size`` and the meshes' grids ``field`` (:func:`~wbloc.shapes.packed`)."""
     best, at = np.inf, -1
+    slack = math.sqrt(3.0) * size[3] if kind == 3 else 0.0
     for m in range(start, stop):
         dx, dy, dz = patch[m, 0] - position[0], patch[m, 1] - position[1], patch[m, 2] - position[2]
         if dx * dx + dy * dy + dz * dz > near * near:
             continue
+        if kind == 3:  # a mesh's grid is at least its bounding box's signed distance less sqrt(3) nodes: skip the
+            qx = abs(rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz) - size[8]  # points that cannot beat best
+            qy = abs(rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz) - size[9]
+            qz = abs(rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz) - size[10]
+            ex, ey, ez = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+            if math.sqrt(ex * ex + ey * ey + ez * ez) + min(max(qx, max(qy, qz)), 0.0) - slack >= best:
+                continue
         d = shape_distance(kind, size, rot, position, field, patch[m, 0], patch[m, 1], patch[m, 2])
         if d < best:
             best, at = d, m
