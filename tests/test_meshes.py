@@ -144,6 +144,18 @@ def test_a_mesh_obstacle_is_its_triangles_in_the_physics() -> None:
             solid = arch.mesh_data
             exact = mesh_distance(solid.vertices, solid.faces, (np.array([point]) - arch.position) @ arch.rotation)[0]
             assert d == pytest.approx(exact, abs=1e-4), point
+        # a convex link's contact with the triangles is its contact with a box of the same face (a triangle
+        # mesh's default margin put it 1 mm off)
+        part = Shape("mesh", UNIT, (0.5, 0.5, 0.04), name="bracket", mesh=BRACKET)
+        leg = Shape("box", (0.12, 0.03, 0.08), (0.5, 0.47, 0.04))  # its long leg, y -0.045 .. -0.015 about it
+        bodies = world.add_obstacle(part), world.add_obstacle(leg)
+        cube = world.client.createMultiBody(0.0, world.client.createCollisionShape(
+            pybullet.GEOM_MESH, vertices=[[x, y, z] for x in (-0.01, 0.01) for y in (-0.01, 0.01) for z in (-0.01, 0.01)]),
+            -1, [0, 0, 2])
+        for gap in (0.003, 0.0, -0.002):
+            world.client.resetBasePositionAndOrientation(cube, [0.57 + gap, 0.47, 0.04], [0, 0, 0, 1])
+            mesh_gap, box_gap = (min(c[8] for c in world.client.getClosestPoints(cube, b, 0.05)) for b in bodies)
+            assert mesh_gap == pytest.approx(box_gap, abs=1e-4)
     finally:
         world.close()
 

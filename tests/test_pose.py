@@ -45,7 +45,7 @@ def reference_log_posterior(belief: PoseBelief, poses: np.ndarray) -> np.ndarray
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
             out.append(-np.inf)
             continue
-        solid = Shape(belief.solid.kind, belief.solid.size, (x, y, belief.z0), (0.0, 0.0, yaw))
+        solid = Shape(belief.solid.kind, belief.solid.size, (x, y, belief.z0), (0.0, 0.0, yaw), mesh=belief.solid.mesh)
         world = belief._local @ rpy_matrix((0.0, 0.0, yaw)).T + np.array([x, y, belief.z0])
         index = np.floor((world - belief._first) / VOXEL_M + 0.5).astype(int)
         inside = np.all((index >= 0) & (index < belief._dims), axis=1)
@@ -90,11 +90,18 @@ def face_touch(solid: Shape, local_point: np.ndarray, local_normal: np.ndarray, 
     return point, -n, point + grid[:, :1] * e1 + grid[:, 1:] * e2 + sag * n
 
 
-def test_the_compiled_posterior_is_the_reference(model) -> None:
+BRACKET = str(MODEL_DIR / "meshes" / "bracket.obj")
+
+
+@pytest.mark.parametrize("kind,size,mesh,faces", [
+    ("box", (0.08, 0.06, 0.10), None, (((0.04, 0.0, 0.01), (1.0, 0.0, 0.0)), ((0.0, -0.03, -0.02), (0.0, -1.0, 0.0)))),
+    ("mesh", (1.0, 1.0, 1.0), BRACKET, (((0.06, -0.03, 0.0), (1.0, 0.0, 0.0)), ((0.0, -0.045, 0.01), (0.0, -1.0, 0.0)),
+                                        ((-0.03, 0.02, 0.0), (1.0, 0.0, 0.0))))])
+def test_the_compiled_posterior_is_the_reference(model, kind, size, mesh, faces) -> None:
     obstacle = Shape("box", (0.1, 0.1, 0.3), (0.45, 0.15, 0.2))
-    belief = make_belief(model, obstacles=(obstacle,))
-    truth = Shape("box", (0.08, 0.06, 0.10), (0.60, -0.05, belief.z0), (0.0, 0.0, 0.3))
-    for point, normal in (((0.04, 0.0, 0.01), (1.0, 0.0, 0.0)), ((0.0, -0.03, -0.02), (0.0, -1.0, 0.0))):
+    belief = make_belief(model, kind, size, obstacles=(obstacle,), mesh=mesh)
+    truth = Shape(kind, size, (0.60, -0.05, belief.z0), (0.0, 0.0, 0.3), mesh=mesh)
+    for point, normal in faces:
         belief.add_touch(*face_touch(truth, np.array(point), np.array(normal)))
     belief.carve(Q_LOW)
     rng = np.random.default_rng(1)
@@ -218,7 +225,7 @@ def test_the_entropy_falls_from_the_priors_volume_as_touches_come(model) -> None
 
 
 @pytest.mark.parametrize("kind,size,mesh", [("box", (0.08, 0.06, 0.10), None), ("cylinder", (0.035, 0.12), None),
-                                            ("mesh", (1.0, 1.0, 1.0), str(MODEL_DIR / "meshes" / "bracket.obj"))])
+                                            ("mesh", (1.0, 1.0, 1.0), BRACKET)])
 def test_a_rays_hit_is_where_marching_along_it_meets_the_solid(kind, size, mesh) -> None:
     from wbloc.shapes import packed
     from wbloc.sensing.pose import TRACE_M, TRACE_STEP_M, ray_hits

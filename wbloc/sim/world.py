@@ -307,9 +307,12 @@ class World(ClientOwner):
                 if not hull else self.client.createCollisionShape(pybullet.GEOM_MESH,
                                                                   vertices=solid.vertices.tolist())
             visual = self.client.createVisualShape(**geometry, rgbaColor=list(colour))
-            return self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
+            body = self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
                                                baseVisualShapeIndex=visual, basePosition=list(shape.position),
                                                baseOrientation=self.client.getQuaternionFromEuler(list(shape.rpy)))
+            # a triangle mesh's default margin puts a convex link's contact 1 mm off its faces (a box's is not)
+            self.client.changeDynamics(body, -1, collisionMargin=0.0)
+            return body
         if shape.kind == "box":
             geometry = dict(shapeType=pybullet.GEOM_BOX, halfExtents=shape.half_extents.tolist())
         elif shape.kind == "cylinder":
