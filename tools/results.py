@@ -527,7 +527,13 @@ def bench_table(results: Path) -> str:
             f"| {r['belief_single_thread'].get('variant', 'links5-7-belief')}, real-time factor (of links5-7's; "
             f"the belief's us per tick) | {r['belief_single_thread']['realtime_factor']:.1f}x "
             f"({r['belief_single_thread']['realtime_factor'] / one_r['realtime_factor']:.2f}; "
-            f"{r['belief_single_thread']['belief_us_per_tick']:.0f} us) | |"]
+            f"{r['belief_single_thread']['belief_us_per_tick']:.0f} us) | |",
+            *(f"| {what}: real-time factor; the belief's, the margins' us per tick | {p['realtime_factor']:.1f}x; "
+              f"{p['belief_us_per_tick']:.0f}, {p['clearance_us_per_tick']:.0f} | |"
+              for key, what in (("pose_belief_single_thread", "links5-7-belief of table.toml (the can's pose)"),
+                                ("mesh_belief_single_thread", "links5-7-belief of parts.toml (the bracket's pose; "
+                                                              "the arch a mesh)"))
+              if (p := r.get(key)) is not None)]
     return "\n".join(rows) + "\n\n" + _source(results, "bench", "bench-realtime")
 
 
