@@ -22,7 +22,7 @@ RESULTS = ROOT / "docs" / "results"
 #: Trial 0 of these (run, variant) pairs reruns in the default suite; every variant of every run in the slow one.
 QUICK = [("gmm", "single"), ("gmm", "active"), ("x", "passive"), ("cube", "links5-7"), ("cube", "smc-ee"),
          ("localization", "links5-7"), ("localization", "ee-belief"), ("no-stiction", "links5-7"),
-         ("all-off", "links5-7")]
+         ("all-off", "links5-7"), ("parts", "links5-7")]
 
 
 def _stored() -> list[tuple[str, str]]:
