@@ -379,3 +379,22 @@ def test_with_floor_fit_a_mis_isolated_floor_contact_is_the_floors() -> None:
     assert fit.classify(q, wrong, residual) == "floor"
     assert plain.classify(q, wrong, residual) == "object"  # the earlier rule: the point and its link only
     assert fit.classify(q, isolated._replace(fit=0.0), residual) == "floor"  # on the floor itself
+
+
+def test_the_balls_model_file_is_the_ball_trial_for_trial() -> None:
+    from wbloc.experiments.trial import run_trial
+
+    table = load_scenario(SCENARIO_DIR / "localization.toml").to_dict()
+    table["world"]["budget_s"] = 1.5
+    plain = load_scenario(table, base_dir=SCENARIO_DIR)
+    table["ball"].pop("radius", None)
+    table["ball"]["urdf"] = "../urdf/ball.urdf"
+    modelled = load_scenario(table, base_dir=SCENARIO_DIR)
+    assert modelled.ball.radius == plain.ball.radius == 0.0335
+    assert run_trial(modelled, "ee", 1).to_dict() == run_trial(plain, "ee", 1).to_dict()
+    for edit, says in (({"urdf": "../urdf/can.urdf"}, "ball.urdf: .* a ball's model holds one sphere"),
+                       ({"urdf": "../urdf/ball.urdf", "radius": 0.05}, "ball.radius: the model file's sphere"),
+                       ({"urdf": "../urdf/none.urdf"}, "ball.urdf: .* cannot read")):
+        table["ball"] = {key: value for key, value in table["ball"].items() if key != "radius"} | edit
+        with pytest.raises(ScenarioError, match=says):
+            load_scenario(table, base_dir=SCENARIO_DIR)

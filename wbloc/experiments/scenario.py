@@ -201,7 +201,9 @@ class WorldConfig(Config):
 
 @dataclass(frozen=True)
 class BallConfig(Config):
-    """The hidden object: a tennis ball by default. ``position`` None: drawn per trial in the cube.
+    """The hidden object: a tennis ball by default. ``position`` None: drawn per trial in the cube. ``urdf``: a
+    model file of one sphere (relative to the scenario's folder; the bundled ``urdf/ball.urdf`` is the tennis
+    ball) whose radius is the ball's.
 
     tolerance [m]: an estimate of the centre this close to the truth is within tolerance (scored
     against the truth: the record's ``within_tolerance``).
@@ -212,6 +214,7 @@ class BallConfig(Config):
     """
 
     radius: float = bounded(0.0335, ge=1e-3, le=1)
+    urdf: str | None = None
     mass: float = bounded(0.057, ge=1e-3, le=100)
     dynamic: bool = False
     position: tuple[float, float, float] | None = bounded(None, ge=-MAX_EXTENT, le=MAX_EXTENT)
@@ -1142,6 +1145,25 @@ class ScenarioFile(NamedTuple):
     path: Path
 
 
+def _ball_from_model(ball: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    """``[ball]`` with its radius from its model file (``urdf``: one sphere); a radius given beside it must be
+    the model's."""
+    name = ball["urdf"]
+    if not isinstance(name, str):
+        raise ScenarioError(f"a model file's path, got {show_value(name)}", "ball.urdf")
+    try:
+        shapes = urdf_shapes(base_dir / name)
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"{show_value(name)}: {exc}", "ball.urdf") from None
+    if len(shapes) != 1 or shapes[0].kind != "sphere":
+        raise ScenarioError(f"{show_value(name)}: a ball's model holds one sphere", "ball.urdf")
+    radius = shapes[0].size[0]
+    if ball.get("radius", radius) != radius:
+        raise ScenarioError(f"the model file's sphere has radius {radius:g} m: give one or the other, or the same",
+                            "ball.radius")
+    return {**ball, "radius": radius}
+
+
 def scenario_from_table(data: dict[str, Any], name: str = "scenario", base_dir: Path | str = ".",
                         allow_policy_code: bool = False) -> Scenario:
     """Build and validate a scenario from a parsed TOML document or an equivalent dict.
@@ -1156,6 +1178,9 @@ def scenario_from_table(data: dict[str, Any], name: str = "scenario", base_dir: 
         raise ScenarioError("unknown key (set it with load_scenario's argument)", internal[0])
     table = dict(data)
     table.setdefault("name", name)
+    ball = table.get("ball")
+    if isinstance(ball, dict) and ball.get("urdf") is not None:
+        table["ball"] = _ball_from_model(ball, Path(base_dir))
     scenario = build(Scenario, {**table, "base_dir": Path(base_dir), "allow_policy_code": allow_policy_code})
     scenario.target_density()  # files exist and fit the grid
     return scenario
