@@ -186,6 +186,7 @@ def test_a_detection_on_a_known_mesh_is_the_environments(tmp_path) -> None:
     assert builders.scene_knowledge(model).classify(Q_READY, found, residual) == "object"
 
 
+@pytest.mark.slow  # 10 s; the default suite recovers a box's pose so, and checks the mesh's posterior
 def test_a_known_bracket_pose_is_recovered_from_synthetic_touches() -> None:
     """Touches on the bracket's outer faces and in its inner corner: its position and its yaw over a full turn."""
     from test_pose import face_touch, make_belief
