@@ -70,16 +70,12 @@ def _geometry(collision: ElementTree.Element, where: str, folder: Path) -> tuple
         if not name or "://" in name:
             raise ValueError(f"{where}: a mesh's filename is a file relative to the model's folder, got {name[:40]!r}")
         kind, size = "mesh", _floats(g.get("scale"), 3, f"{where} mesh scale", (1.0, 1.0, 1.0))
-        error = size_error(kind, size)
-        if error:
-            raise ValueError(f"{where}: {error}")
-        return kind, size, str((folder / name).resolve())
     else:
         raise ValueError(f"{where}: {g.tag} geometry is not supported (box, cylinder, sphere or mesh)")
     error = size_error(kind, size)
     if error:
         raise ValueError(f"{where}: {error}")
-    return kind, size, None
+    return kind, size, str((folder / g.get("filename")).resolve()) if kind == "mesh" else None
 
 
 def _link_poses(root: ElementTree.Element, links: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:

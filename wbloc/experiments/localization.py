@@ -158,7 +158,8 @@ def place_object(world: World, scenario: Scenario, obstacles: tuple[int, ...], r
         across = float(np.hypot(*upright.half_extents[:2]))
         lower[:2] += across
         upper[:2] -= across
-        height = (box.lower[2] if o.support_z is None else o.support_z) + float(upright.half_extents[2]) + SUPPORT_GAP_M
+        support = box.lower[2] if o.support_z is None else o.support_z
+        height = support + float(upright.half_extents[2]) + SUPPORT_GAP_M
     else:
         lower += upright.bounding_radius
         upper -= upright.bounding_radius

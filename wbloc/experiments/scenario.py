@@ -307,9 +307,9 @@ class ObjectConfig(Config):
     default [1, 1, 1], its frame the centre of its bounding box, upright as in its file), or ``urdf``: a model
     file of one collision shape of these kinds (relative to the scenario's folder; the bundled ``can.urdf``,
     ``box.urdf`` and ``bracket.urdf`` in ``urdf/``; the shape's origin in it is not used: the object's frame
-    is its centre), whose pose is drawn per trial in the target box, clear of the known obstacles and of the robot's start. ``resting``: it
-    stands upright on the plane z = ``support_z`` [m] (default: the target box's floor), its position on it
-    and its yaw drawn uniformly; else free, its orientation drawn uniformly.
+    is its centre), whose pose is drawn per trial in the target box, clear of the known obstacles and of the
+    robot's start. ``resting``: it stands upright on the plane z = ``support_z`` [m] (default: the target box's
+    floor), its position on it and its yaw drawn uniformly; else free, its orientation drawn uniformly.
     ``position`` [m] with ``rpy`` [rad]: one pose for every trial instead. stiffness [N/m], damping [N s/m]
     and friction: a compliant contact as the ball's (the compliance of the robot and the object in series;
     unset: PyBullet's rigid contact).
@@ -349,18 +349,24 @@ class ObjectConfig(Config):
             raise exc.within("object") from None
 
 
-@functools.lru_cache(maxsize=16)
-def _object_model(urdf: str, base_dir: Path) -> Shape:
-    """The one collision shape of the object's model file, at the origin, named ``object``."""
+def _model_shape(urdf: str, base_dir: Path, field: str, kinds: tuple[str, ...], holds: str) -> Shape:
+    """The one collision shape, of one of ``kinds``, of the model file ``urdf`` (read from ``base_dir``), at the
+    origin and named ``object``; a ScenarioError naming ``field`` otherwise (``holds``: what such a model holds)."""
     try:
         shapes = urdf_shapes(base_dir / urdf)
     except (OSError, ValueError) as exc:
-        raise ScenarioError(f"{show_value(urdf)}: {exc}", "object.urdf") from None
-    if len(shapes) != 1 or shapes[0].kind == "sphere":
-        what = f"{len(shapes)} collision shapes" if len(shapes) != 1 else "a sphere (the [ball] is the sphere case)"
-        raise ScenarioError(f"{show_value(urdf)}: an object's model holds one box, cylinder or mesh, not {what}",
-                            "object.urdf")
+        raise ScenarioError(f"{show_value(urdf)}: {exc}", field) from None
+    if len(shapes) != 1 or shapes[0].kind not in kinds:
+        what = f"{len(shapes)} collision shapes" if len(shapes) != 1 else f"a {shapes[0].kind}"
+        raise ScenarioError(f"{show_value(urdf)}: {holds}, not {what}", field)
     return Shape(shapes[0].kind, shapes[0].size, name="object", mesh=shapes[0].mesh)
+
+
+@functools.lru_cache(maxsize=16)
+def _object_model(urdf: str, base_dir: Path) -> Shape:
+    """The object's model file's one box, cylinder or mesh (the [ball] is the sphere case)."""
+    return _model_shape(urdf, base_dir, "object.urdf", ("box", "cylinder", "mesh"),
+                        "an object's model holds one box, cylinder or mesh")
 
 
 def _per_joint(values: tuple[float, ...], field: str) -> None:
@@ -1151,13 +1157,7 @@ def _ball_from_model(ball: dict[str, Any], base_dir: Path) -> dict[str, Any]:
     name = ball["urdf"]
     if not isinstance(name, str):
         raise ScenarioError(f"a model file's path, got {show_value(name)}", "ball.urdf")
-    try:
-        shapes = urdf_shapes(base_dir / name)
-    except (OSError, ValueError) as exc:
-        raise ScenarioError(f"{show_value(name)}: {exc}", "ball.urdf") from None
-    if len(shapes) != 1 or shapes[0].kind != "sphere":
-        raise ScenarioError(f"{show_value(name)}: a ball's model holds one sphere", "ball.urdf")
-    radius = shapes[0].size[0]
+    radius = _model_shape(name, base_dir, "ball.urdf", ("sphere",), "a ball's model holds one sphere").size[0]
     if ball.get("radius", radius) != radius:
         raise ScenarioError(f"the model file's sphere has radius {radius:g} m: give one or the other, or the same",
                             "ball.radius")

@@ -5,7 +5,8 @@ z = ``support_z``; its pose theta = (x, y, yaw) is unknown, uniform a priori ove
 the target box (its footprint's diagonal inside, as the trial draws it) and out of the known obstacles. The
 yaw is known only up to the object's symmetry (a period of pi for a box, pi/2 for a square one; a cylinder
 has none, and no yaw is kept; a mesh is taken to have none: a full turn). A mesh's signed distance is its
-grid's (:mod:`wbloc.meshes`), and a ray meets it by sphere tracing that grid. Every update uses only the robot's model and its own detections:
+grid's (:mod:`wbloc.meshes`), and a ray meets it by sphere tracing that grid. Every update uses only the
+robot's model and its own detections:
 
 - **free space**: every control tick, the cells of a grid of ``VOXEL_M`` over where the object may stand
   that lie wholly inside a link by at least the penetration a touch needs (the links' distance grids'
@@ -43,6 +44,7 @@ import numba
 import numpy as np
 
 from wbloc.hedac.grid import Box, Grid
+from wbloc.meshes import grid_distance
 from wbloc.portable import cholesky3, cos, exp, log, matmul, norm, sin, solve_lower3, weighted_sum
 from wbloc.robots.panda import N_LINKS, Panda
 from wbloc.sensing.belief import (NOTICED_M, REDRAW_GAP, REDRAW_HELD, SHELLS, LinkDistances, carve_grid,
@@ -50,7 +52,6 @@ from wbloc.sensing.belief import (NOTICED_M, REDRAW_GAP, REDRAW_HELD, SHELLS, Li
 from wbloc.sensing.clearance import OBSTACLE_SAFETY_M
 from wbloc.sensing.isolation import SurfacePoints
 from wbloc.sensing.manifold import ManifoldModel, squared_length
-from wbloc.meshes import grid_distance
 from wbloc.shapes import Shape, packed, scene_distance, shape_distance
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -121,13 +122,10 @@ def touch_contact(kind, size, field, rot, position, patch, start, stop, near):
         dx, dy, dz = patch[m, 0] - position[0], patch[m, 1] - position[1], patch[m, 2] - position[2]
         if dx * dx + dy * dy + dz * dz > near * near:
             continue
-        if kind == 3:  # a mesh's grid is at least its bounding box's signed distance less sqrt(3) nodes: skip the
-            qx = abs(rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz) - size[8]  # points that cannot beat best
-            qy = abs(rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz) - size[9]
-            qz = abs(rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz) - size[10]
-            ex, ey, ez = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
-            if math.sqrt(ex * ex + ey * ey + ez * ez) + min(max(qx, max(qy, qz)), 0.0) - slack >= best:
-                continue
+        # a mesh's grid is at least its bounding box's signed distance less sqrt(3) nodes: skip the points that
+        if kind == 3 and shape_distance(0, size[8:], rot, position, field, patch[m, 0], patch[m, 1],  # cannot
+                                        patch[m, 2]) - slack >= best:  # beat the best so far
+            continue
         d = shape_distance(kind, size, rot, position, field, patch[m, 0], patch[m, 1], patch[m, 2])
         if d < best:
             best, at = d, m
@@ -142,7 +140,8 @@ def pose_log_posterior(poses, kind, size, field, z0, local, free, blocked, first
     at poses (N, 3) (x, y, yaw); and (N,) whether each holds a free cell. The object: packed ``kind``,
     ``size``, ``field`` (:func:`~wbloc.shapes.packed`), centre height z0, its points ``local`` (S, 3), its
     surface within ``near`` of its centre; the cells: free, blocked (flat, C order over dims, centres from
-    first, ``cell`` apart); touch t: its patch patch[patch_start[t]:patch_start[t + 1]] and isolated point points[t]."""
+    first, ``cell`` apart); touch t: its patch patch[patch_start[t]:patch_start[t + 1]] and isolated point
+    points[t]."""
     n = poses.shape[0]
     out = np.empty(n)
     swept = np.zeros(n, dtype=np.bool_)
@@ -452,8 +451,9 @@ class PoseBelief:
         m = self.manifold
         return pose_log_posterior(poses, self._kind, self._size, self._field, self.z0, self._local, self._free,
                                   self._blocked, self._first, VOXEL_M, self._dims, *self._prior,
-                                  math.log(self.miss_probability), patch, start, points, near, m.surface_offset, m.surface_std, m.surface_dof,
-                                  m.point_std, m.point_dof, m.outlier, m.spurious, self._volume)
+                                  math.log(self.miss_probability), patch, start, points, near, m.surface_offset,
+                                  m.surface_std, m.surface_dof, m.point_std, m.point_dof, m.outlier, m.spurious,
+                                  self._volume)
 
     def _prior_draws(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """n poses drawn from the prior (clear of the known obstacles), equal weights, none lowered."""
@@ -768,21 +768,23 @@ class PoseBelief:
         """At each of ``levels``, the pose tolerance that holds that share of the belief about its mean, in
         metres of position (tolerance_m when it is the tolerance itself: the belief localizes at <= tolerance_m)."""
         pose = self.pose
-        return tuple(r * self.tolerance_m for r in weighted_quantiles(self.weights, self._pose_distance(self.poses, pose[:2], pose[2]),
-                                                                    levels))
+        distance = self._pose_distance(self.poses, pose[:2], pose[2])
+        return tuple(r * self.tolerance_m for r in weighted_quantiles(self.weights, distance, levels))
 
     def credible_radius(self, level: float = 0.95) -> float:
         return self.credible_radii((level,))[0]
 
     def position_radius(self, level: float = 0.95) -> float:
         """The radius about the mean centre that holds ``level`` of the belief [m]."""
-        return weighted_quantiles(self.weights, np.sqrt(np.sum((self.poses[:, :2] - self.mean[:2]) ** 2, axis=1)), (level,))[0]
+        distance = np.sqrt(np.sum((self.poses[:, :2] - self.mean[:2]) ** 2, axis=1))
+        return weighted_quantiles(self.weights, distance, (level,))[0]
 
     def angle_radius_deg(self, level: float = 0.95) -> float | None:
         """The yaw's half-width about its mean that holds ``level`` of the belief [deg] (None without a yaw)."""
         if not self.period:
             return None
-        return math.degrees(weighted_quantiles(self.weights, np.abs(wrap(self.poses[:, 2] - self.yaw, self.period)), (level,))[0])
+        off = np.abs(wrap(self.poses[:, 2] - self.yaw, self.period))
+        return math.degrees(weighted_quantiles(self.weights, off, (level,))[0])
 
     def angle_error_deg(self, yaw: float) -> float | None:
         """|the mean yaw - ``yaw``| over the object's symmetry [deg] (None without a yaw)."""
@@ -837,8 +839,7 @@ class PoseBelief:
         out = []
         for u in directions:
             t = ray_hits(self.poses, self._kind, self._size, self._field, self.z0,
-                         np.ascontiguousarray(centre + stand * u),
-                         np.ascontiguousarray(-u), travel)
+                         np.ascontiguousarray(centre + stand * u), np.ascontiguousarray(-u), travel)
             dt = t - float(weighted_sum(w, t))
             cross = weighted_sum(w, scaled * dt[:, None])
             out.append(float(np.sum(cross * cross)) / (float(weighted_sum(w, dt * dt)) + noise**2))

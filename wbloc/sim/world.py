@@ -304,27 +304,24 @@ class World(ClientOwner):
             geometry = dict(shapeType=pybullet.GEOM_MESH, vertices=solid.vertices.tolist(),
                             indices=solid.faces.ravel().tolist())
             collision = self.client.createCollisionShape(**geometry, flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH) \
-                if not hull else self.client.createCollisionShape(pybullet.GEOM_MESH,
-                                                                  vertices=solid.vertices.tolist())
+                if not hull else self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=geometry["vertices"])
             visual = self.client.createVisualShape(**geometry, rgbaColor=list(colour))
-            body = self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
-                                               baseVisualShapeIndex=visual, basePosition=list(shape.position),
-                                               baseOrientation=self.client.getQuaternionFromEuler(list(shape.rpy)))
-            # a triangle mesh's default margin puts a convex link's contact 1 mm off its faces (a box's is not)
-            self.client.changeDynamics(body, -1, collisionMargin=0.0)
-            return body
-        if shape.kind == "box":
-            geometry = dict(shapeType=pybullet.GEOM_BOX, halfExtents=shape.half_extents.tolist())
-        elif shape.kind == "cylinder":
-            geometry = dict(shapeType=pybullet.GEOM_CYLINDER, radius=shape.size[0], height=shape.size[1])
         else:
-            geometry = dict(shapeType=pybullet.GEOM_SPHERE, radius=shape.size[0])
-        collision = self.client.createCollisionShape(**geometry)
-        visual = self.client.createVisualShape(**{("length" if k == "height" else k): v for k, v in geometry.items()},
-                                               rgbaColor=list(colour))
-        return self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
+            if shape.kind == "box":
+                geometry = dict(shapeType=pybullet.GEOM_BOX, halfExtents=shape.half_extents.tolist())
+            elif shape.kind == "cylinder":
+                geometry = dict(shapeType=pybullet.GEOM_CYLINDER, radius=shape.size[0], height=shape.size[1])
+            else:
+                geometry = dict(shapeType=pybullet.GEOM_SPHERE, radius=shape.size[0])
+            collision = self.client.createCollisionShape(**geometry)
+            visual = self.client.createVisualShape(
+                **{("length" if k == "height" else k): v for k, v in geometry.items()}, rgbaColor=list(colour))
+        body = self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=collision,
                                            baseVisualShapeIndex=visual, basePosition=list(shape.position),
                                            baseOrientation=self.client.getQuaternionFromEuler(list(shape.rpy)))
+        if shape.kind == "mesh":  # a triangle mesh's default margin puts a convex link's contact 1 mm off its
+            self.client.changeDynamics(body, -1, collisionMargin=0.0)  # faces (a box's is on them)
+        return body
 
     def add_outline(self, lower: Sequence[float], upper: Sequence[float], width: float = 0.003) -> None:
         """Draw the edges of the box [lower, upper] as thin visual-only bars (no collision)."""
