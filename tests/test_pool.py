@@ -145,6 +145,7 @@ def test_killing_the_resource_tracker_then_one_worker_then_the_other_loses_nothi
     assert _lines(out) == _lines(tmp_path / "reference")
 
 
+@pytest.mark.slow  # 25 s of respawned workers; worker deaths in the default suite: the other tests here, test_cluster
 def test_a_trial_that_kills_its_worker_every_time_fails_once_and_a_rerun_replaces_it(small_scenario,
                                                                                      tmp_path) -> None:
     path = small_scenario("planar_x_global", steps=30, trials=5)
