@@ -145,7 +145,27 @@ def test_killing_the_resource_tracker_then_one_worker_then_the_other_loses_nothi
     assert _lines(out) == _lines(tmp_path / "reference")
 
 
-@pytest.mark.slow  # 25 s of respawned workers; worker deaths in the default suite: the other tests here, test_cluster
+def _dies_every_time(path, out, extra, resume: bool) -> None:  # noqa: ANN001 - paths and arguments
+    """A batch whose trial 3 kills its worker each time: it fails once, after LOSSES_TO_FAIL losses; the others
+    are recorded."""
+    batch = _start(path, out, *extra, *(("--resume",) if resume else ()))
+    _, err = batch.communicate(timeout=300)
+    assert batch.returncode == 1
+    assert err.splitlines() == [f"1 trial(s) failed: see the 'error' field in {out / 'trials.jsonl'}"], err
+    lines = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert sorted((r["variant"], r["trial"]) for r in lines) == [(DRIVEN, t) for t in range(5)]
+    (failed,) = [r for r in lines if "error" in r]
+    assert failed["trial"] == 3 and "SIGKILL" in failed["error"] and f"{LOSSES_TO_FAIL} times" in failed["error"]
+
+
+def test_a_trial_that_kills_its_worker_every_time_fails_once(small_scenario, tmp_path) -> None:
+    path = small_scenario("planar_x_global", steps=30, trials=5)
+    extra = _policy(path, kill=range(3, 4))
+    (tmp_path / "kill").touch()
+    _dies_every_time(path, tmp_path / "run", extra, resume=False)
+
+
+@pytest.mark.slow  # 25 s of respawned workers; the default suite has the first run alone (the test above)
 def test_a_trial_that_kills_its_worker_every_time_fails_once_and_a_rerun_replaces_it(small_scenario,
                                                                                      tmp_path) -> None:
     path = small_scenario("planar_x_global", steps=30, trials=5)
@@ -153,14 +173,7 @@ def test_a_trial_that_kills_its_worker_every_time_fails_once_and_a_rerun_replace
     (tmp_path / "kill").touch()
     out = tmp_path / "run"
     for attempt in range(2):  # the run, then a resume that meets the same death
-        batch = _start(path, out, *extra, *(("--resume",) if attempt else ()))
-        _, err = batch.communicate(timeout=300)
-        assert batch.returncode == 1
-        assert err.splitlines() == [f"1 trial(s) failed: see the 'error' field in {out / 'trials.jsonl'}"], err
-        lines = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
-        assert sorted((r["variant"], r["trial"]) for r in lines) == [(DRIVEN, t) for t in range(5)]
-        (failed,) = [r for r in lines if "error" in r]
-        assert failed["trial"] == 3 and "SIGKILL" in failed["error"] and f"{LOSSES_TO_FAIL} times" in failed["error"]
+        _dies_every_time(path, out, extra, resume=bool(attempt))
     (tmp_path / "kill").unlink()
     batch = _start(path, out, *extra, "--resume")
     _, err = batch.communicate(timeout=300)
