@@ -272,3 +272,24 @@ def test_a_hidden_part_is_drawn_clear_of_a_known_mesh() -> None:
         with LocalizationTrial(s, "ee", trial) as t:
             inside = object_points(t.solid) @ t.solid.rotation.T + np.array(t.solid.position)
             assert scene_distance(arch, inside).min() > 0.0
+
+
+def test_the_figures_draw_a_meshs_visible_contour_only() -> None:
+    """From above, the arch's contour is the rectangle of its top (the tunnel's edges under it are hidden); from
+    below, and from the side along its tunnel, the tunnel's edges are seen too."""
+    from wbloc.batch.figures import contour_edges
+
+    arch = Shape("mesh", UNIT, (0.5, 0.0, 0.07), name="arch", mesh=ARCH)
+    solid = arch.mesh_data
+    world = solid.vertices @ arch.rotation.T + np.array(arch.position)
+    lo, hi = world.min(axis=0), world.max(axis=0)
+
+    def inner(u: int, v: int, toward: float) -> np.ndarray:
+        seen = contour_edges(world, solid.faces, u, v, toward).reshape(-1, 2)
+        assert len(seen)
+        return np.all((seen > lo[[u, v]] + 1e-6) & (seen < hi[[u, v]] - 1e-6), axis=1)
+
+    assert not inner(0, 1, 1.0).any()  # from above: the top's rectangle only
+    assert inner(0, 1, -1.0).any()  # from below: the tunnel's opening
+    tunnel = 1 if np.ptp(world[:, 1]) < np.ptp(world[:, 0]) else 0  # the tunnel runs along the arch's short side
+    assert inner(1 - tunnel, 2, 1.0).any() and inner(1 - tunnel, 2, -1.0).any()  # along it, from either end

@@ -346,10 +346,50 @@ def _outline(shape: Shape, u: int, v: int) -> np.ndarray:
     return points[ConvexHull(points).vertices]
 
 
-def _draw_solid(ax: Axes, shape: Shape, u: int, v: int, facecolor: Any, edgecolor: Any, lw: float) -> None:
-    """A solid seen along the axis other than u and v: a box, cylinder or sphere by its hull's outline; a mesh by
-    its triangles (filled) and its contour edges (between faces turned towards and away from the view, or
-    edge on), so that a concave part shows its true outline."""
+def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: float,
+                  pieces: int = 8) -> np.ndarray:
+    """The parts of a triangle mesh's contour edges (between faces turned towards and away from the view, or
+    edge on) that no face hides, seen along the axis other than u and v from its ``toward`` side (+1 or -1):
+    segments (S, 2, 2) in (u, v). Each edge is cut into ``pieces`` and a piece is hidden when a face covers
+    its middle nearer the viewer (by more than 1e-6 of the mesh's extent)."""
+    w = 3 - u - v
+    a, b, c = (world[faces[:, k]] for k in range(3))
+    facing = np.sign(np.round(np.cross(b - a, c - a)[:, w], 12))
+    sides: dict[tuple[int, int], set[float]] = {}
+    for f, tri in enumerate(faces):
+        for i in range(3):
+            sides.setdefault(tuple(sorted((int(tri[i]), int(tri[(i + 1) % 3])))), set()).add(facing[f])
+    edges = np.array([e for e, signs in sides.items() if len(signs) > 1], dtype=np.int64).reshape(-1, 2)
+    if not len(edges):
+        return np.zeros((0, 2, 2))
+    t = np.linspace(0.0, 1.0, pieces + 1)
+    ends = world[edges[:, 0], None] + t[None, :, None] * (world[edges[:, 1]] - world[edges[:, 0]])[:, None]
+    mids = ((ends[:, :-1] + ends[:, 1:]) / 2).reshape(-1, 3)
+    # barycentric coordinates of each middle in each face's (u, v) projection, and the face's depth there
+    p0, e1, e2 = a[:, [u, v]], (b - a)[:, [u, v]], (c - a)[:, [u, v]]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    flat = np.abs(det) < 1e-15
+    det = np.where(flat, 1.0, det)
+    eps = 1e-6 * float(np.ptp(world, axis=0).max())
+    hidden = np.zeros(len(mids), dtype=bool)
+    for start in range(0, len(mids), 128):  # 128 middles x F faces at a time: a few MB
+        m = mids[start:start + 128]
+        d = m[:, None, [u, v]] - p0[None]
+        l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+        l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+        inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1 + 1e-9) & ~flat
+        depth = toward * (a[:, w] + l1 * (b - a)[:, w] + l2 * (c - a)[:, w])
+        hidden[start:start + 128] = (inside & (depth > toward * m[:, None, w] + eps)).any(axis=1)
+    hidden = hidden.reshape(len(edges), pieces)
+    segments = np.stack([ends[:, :-1], ends[:, 1:]], axis=2)[..., [u, v]]
+    return segments[~hidden]
+
+
+def _draw_solid(ax: Axes, shape: Shape, u: int, v: int, toward: float, facecolor: Any, edgecolor: Any,
+                lw: float) -> None:
+    """A solid seen along the axis other than u and v from its ``toward`` side: a box, cylinder or sphere by its
+    hull's outline; a mesh by its triangles (filled) and the visible parts of its contour edges
+    (:func:`contour_edges`), so that a concave part shows its true outline."""
     from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.patches import Polygon
 
@@ -359,19 +399,10 @@ def _draw_solid(ax: Axes, shape: Shape, u: int, v: int, facecolor: Any, edgecolo
         return
     solid = shape.mesh_data
     world = solid.vertices @ shape.rotation.T + np.array(shape.position)
-    faces = solid.faces
     if facecolor is not None:
-        ax.add_collection(PolyCollection(world[faces][:, :, [u, v]], facecolors=facecolor, edgecolors="none"))
-    view = np.zeros(3)
-    view[3 - u - v] = 1.0
-    a, b, c = (world[faces[:, k]] for k in range(3))
-    facing = np.sign(np.round(np.cross(b - a, c - a) @ view, 12))
-    sides: dict[tuple[int, int], list[float]] = {}
-    for f, tri in enumerate(faces):
-        for i in range(3):
-            sides.setdefault(tuple(sorted((int(tri[i]), int(tri[(i + 1) % 3])))), []).append(facing[f])
-    contour = [world[list(e)][:, [u, v]] for e, signs in sides.items() if len(set(signs)) > 1]
-    ax.add_collection(LineCollection(contour, colors=[edgecolor], linewidths=lw))
+        ax.add_collection(PolyCollection(world[solid.faces][:, :, [u, v]], facecolors=facecolor, edgecolors="none"))
+    ax.add_collection(LineCollection(contour_edges(world, solid.faces, u, v, toward), colors=[edgecolor],
+                                     linewidths=lw))
     ax.update_datalim(world[:, [u, v]])
 
 
@@ -391,9 +422,10 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
     touched = [r for r in records if getattr(r, "contact_point", None) is not None]
     believed = [r for r in records if getattr(r, "estimate_rpy", None) is not None and r.estimate is not None] \
         if scenario.object is not None else []
-    for ax, (u, v), title in zip(axes, ((0, 1), (0, 2)), ("from above", "from the side (looking along +y)")):
+    for ax, (u, v), toward, title in zip(axes, ((0, 1), (0, 2)), (1.0, -1.0),
+                                         ("from above", "from the side (looking along +y)")):
         for shape in obstacles:
-            _draw_solid(ax, shape, u, v, (0.55, 0.45, 0.35, 0.35), (0.45, 0.35, 0.25), 0.8)
+            _draw_solid(ax, shape, u, v, toward, (0.55, 0.45, 0.35, 0.35), (0.45, 0.35, 0.25), 0.8)
         ax.add_patch(Rectangle((box.lower[u], box.lower[v]), box.upper[u] - box.lower[u],
                                box.upper[v] - box.lower[v], fill=False, edgecolor="tab:red", lw=0.8, ls="--"))
         ax.scatter(centres[:, u], centres[:, v], s=10, facecolors="none", edgecolors="tab:blue", lw=0.6)
@@ -402,7 +434,7 @@ def scene_views(scenario: Scenario, records: list[Record]) -> Figure:
             ax.scatter(r.contact_point[u], r.contact_point[v], s=12, marker="x",
                        color="tab:green" if on else "0.5", lw=0.8)
         for r in believed:
-            _draw_solid(ax, scenario.object_solid(r.estimate, r.estimate_rpy), u, v, None, "tab:orange", 0.6)
+            _draw_solid(ax, scenario.object_solid(r.estimate, r.estimate_rpy), u, v, toward, None, "tab:orange", 0.6)
             ax.plot([r.estimate[u], r.ball_position[u]], [r.estimate[v], r.ball_position[v]], color="tab:orange",
                     lw=0.6)
         ax.scatter([scenario.robot.base[u]], [scenario.robot.base[v]], s=40, marker="s", color="0.2")
