@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
+from scipy.spatial import ConvexHull
 
 from wbloc import Panda, load_scenario
 from wbloc.cli import main
@@ -274,6 +275,13 @@ def test_a_hidden_part_is_drawn_clear_of_a_known_mesh() -> None:
             assert scene_distance(arch, inside).min() > 0.0
 
 
+def _segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """(P,) each 2-D point's distance to the nearest of the segments (S, 2, 2)."""
+    a, d = segments[:, 0], segments[:, 1] - segments[:, 0]
+    t = np.clip(np.einsum("psk,sk->ps", points[:, None] - a[None], d) / np.maximum((d * d).sum(axis=1), 1e-30), 0, 1)
+    return np.linalg.norm(points[:, None] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1)
+
+
 def test_the_figures_draw_a_meshs_visible_contour_only() -> None:
     """From above, the arch's contour is the rectangle of its top (the tunnel's edges under it are hidden); from
     below, and from the side along its tunnel, the tunnel's edges are seen too."""
@@ -289,7 +297,16 @@ def test_the_figures_draw_a_meshs_visible_contour_only() -> None:
         assert len(seen)
         return np.all((seen > lo[[u, v]] + 1e-6) & (seen < hi[[u, v]] - 1e-6), axis=1)
 
-    assert not inner(0, 1, 1.0).any()  # from above: the top's rectangle only
+    assert not inner(0, 1, 1.0).any()  # from above: the top's rectangle only, and all of it
+    for tilt in (0.0, 1e-10, 1e-9, 1e-7):  # a face a hair off edge on, either side of EDGE_ON, leaves no gap
+        tilted = arch.moved((0.0, 0.0, 0.0), (tilt, -tilt, 0.3))
+        world_t = tilted.mesh_data.vertices @ tilted.rotation.T + np.array(tilted.position)
+        seen = contour_edges(world_t, solid.faces, 0, 1, 1.0)
+        flat = world_t[:, :2]
+        hull = flat[ConvexHull(flat).vertices]
+        border = np.concatenate([a + np.linspace(0, 1, 50)[:, None] * (b - a)
+                                 for a, b in zip(hull, np.roll(hull, -1, 0))])
+        assert _segment_distance(border, seen).max() < 1e-6, tilt
     assert inner(0, 1, -1.0).any()  # from below: the tunnel's opening
     tunnel = 1 if np.ptp(world[:, 1]) < np.ptp(world[:, 0]) else 0  # the tunnel runs along the arch's short side
     assert inner(1 - tunnel, 2, 1.0).any() and inner(1 - tunnel, 2, -1.0).any()  # along it, from either end

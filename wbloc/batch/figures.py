@@ -346,15 +346,22 @@ def _outline(shape: Shape, u: int, v: int) -> np.ndarray:
     return points[ConvexHull(points).vertices]
 
 
+#: A mesh's face is edge on in a view when its normal's component along the view is at most this share of it.
+EDGE_ON = 1e-9
+
+
 def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: float,
                   pieces: int = 8) -> np.ndarray:
     """The parts of a triangle mesh's contour edges (between faces turned towards and away from the view, or
     edge on) that no face hides, seen along the axis other than u and v from its ``toward`` side (+1 or -1):
     segments (S, 2, 2) in (u, v). Each edge is cut into ``pieces`` and a piece is hidden when a face covers
-    its middle nearer the viewer (by more than 1e-6 of the mesh's extent)."""
+    its middle nearer the viewer (by more than 1e-6 of the mesh's extent). A face within 1e-9 of edge on
+    (relative to its area) is edge on, and hides nothing."""
     w = 3 - u - v
     a, b, c = (world[faces[:, k]] for k in range(3))
-    facing = np.sign(np.round(np.cross(b - a, c - a)[:, w], 12))
+    normal = np.cross(b - a, c - a)
+    edge_on = np.abs(normal[:, w]) <= EDGE_ON * np.linalg.norm(normal, axis=1)
+    facing = np.where(edge_on, 0.0, np.sign(normal[:, w]))
     sides: dict[tuple[int, int], set[float]] = {}
     for f, tri in enumerate(faces):
         for i in range(3):
@@ -366,19 +373,23 @@ def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: 
     ends = world[edges[:, 0], None] + t[None, :, None] * (world[edges[:, 1]] - world[edges[:, 0]])[:, None]
     mids = ((ends[:, :-1] + ends[:, 1:]) / 2).reshape(-1, 3)
     # barycentric coordinates of each middle in each face's (u, v) projection, and the face's depth there
+    a, b, c = a[~edge_on], b[~edge_on], c[~edge_on]
     p0, e1, e2 = a[:, [u, v]], (b - a)[:, [u, v]], (c - a)[:, [u, v]]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    flat = np.abs(det) < 1e-15
-    det = np.where(flat, 1.0, det)
+    corners = np.stack([p0, p0 + e1, p0 + e2])
+    low, high = corners.min(axis=0), corners.max(axis=0)
     eps = 1e-6 * float(np.ptp(world, axis=0).max())
     hidden = np.zeros(len(mids), dtype=bool)
-    for start in range(0, len(mids), 128):  # 128 middles x F faces at a time: a few MB
+    for start in range(0, len(mids), 128):  # 128 middles against the faces whose (u, v) box meets theirs
         m = mids[start:start + 128]
-        d = m[:, None, [u, v]] - p0[None]
-        l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
-        l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
-        inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1 + 1e-9) & ~flat
-        depth = toward * (a[:, w] + l1 * (b - a)[:, w] + l2 * (c - a)[:, w])
+        mu = m[:, [u, v]]
+        near = np.flatnonzero(np.all(high >= mu.min(axis=0) - eps, axis=1) & np.all(low <= mu.max(axis=0) + eps,
+                                                                                      axis=1))
+        d = mu[:, None] - p0[near][None]
+        l1 = (d[..., 0] * e2[near, 1] - d[..., 1] * e2[near, 0]) / det[near]
+        l2 = (e1[near, 0] * d[..., 1] - e1[near, 1] * d[..., 0]) / det[near]
+        inside = (l1 >= -1e-12) & (l2 >= -1e-12) & (l1 + l2 <= 1 + 1e-12)
+        depth = toward * (a[near, w] + l1 * (b - a)[near, w] + l2 * (c - a)[near, w])
         hidden[start:start + 128] = (inside & (depth > toward * m[:, None, w] + eps)).any(axis=1)
     hidden = hidden.reshape(len(edges), pieces)
     segments = np.stack([ends[:, :-1], ends[:, 1:]], axis=2)[..., [u, v]]
