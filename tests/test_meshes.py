@@ -17,7 +17,7 @@ from wbloc import Panda, load_scenario
 from wbloc.cli import main
 from wbloc.experiments import SCENARIO_DIR, builders
 from wbloc.meshes import (GRID_PAD_M, MAX_FACES, MAX_GRID_NODES, grid_distance, mesh_distance, mesh_distance_fast,
-                          mesh_solid, read_mesh)
+                          mesh_solid, read_mesh, _segment_distance2)
 from wbloc.models import MODEL_DIR, urdf_shapes
 from wbloc.shapes import Shape, packed, shape_distance, signed_distance
 
@@ -275,13 +275,6 @@ def test_a_hidden_part_is_drawn_clear_of_a_known_mesh() -> None:
             assert scene_distance(arch, inside).min() > 0.0
 
 
-def _segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """(P,) each 2-D point's distance to the nearest of the segments (S, 2, 2)."""
-    a, d = segments[:, 0], segments[:, 1] - segments[:, 0]
-    t = np.clip(np.einsum("psk,sk->ps", points[:, None] - a[None], d) / np.maximum((d * d).sum(axis=1), 1e-30), 0, 1)
-    return np.linalg.norm(points[:, None] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1)
-
-
 def test_the_figures_draw_a_meshs_visible_contour_only() -> None:
     """From above, the arch's contour is the rectangle of its top (the tunnel's edges under it are hidden); from
     below, and from the side along its tunnel, the tunnel's edges are seen too."""
@@ -306,7 +299,8 @@ def test_the_figures_draw_a_meshs_visible_contour_only() -> None:
         hull = flat[ConvexHull(flat).vertices]
         border = np.concatenate([a + np.linspace(0, 1, 50)[:, None] * (b - a)
                                  for a, b in zip(hull, np.roll(hull, -1, 0))])
-        assert _segment_distance(border, seen).max() < 1e-6, tilt
+        assert np.sqrt(_segment_distance2(border[:, None], seen[None, :, 0], seen[None, :, 1]).min(axis=1)).max() \
+            < 1e-6, tilt
     assert inner(0, 1, -1.0).any()  # from below: the tunnel's opening
     tunnel = 1 if np.ptp(world[:, 1]) < np.ptp(world[:, 0]) else 0  # the tunnel runs along the arch's short side
     assert inner(1 - tunnel, 2, 1.0).any() and inner(1 - tunnel, 2, -1.0).any()  # along it, from either end

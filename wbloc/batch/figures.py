@@ -355,8 +355,8 @@ def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: 
     """The parts of a triangle mesh's contour edges (between faces turned towards and away from the view, or
     edge on) that no face hides, seen along the axis other than u and v from its ``toward`` side (+1 or -1):
     segments (S, 2, 2) in (u, v). Each edge is cut into ``pieces`` and a piece is hidden when a face covers
-    its middle nearer the viewer (by more than 1e-6 of the mesh's extent). A face within 1e-9 of edge on
-    (relative to its area) is edge on, and hides nothing."""
+    its middle nearer the viewer (by more than 1e-6 of the mesh's extent). A face within :data:`EDGE_ON` of
+    edge on is edge on, and hides nothing."""
     w = 3 - u - v
     a, b, c = (world[faces[:, k]] for k in range(3))
     normal = np.cross(b - a, c - a)
@@ -375,6 +375,7 @@ def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: 
     # barycentric coordinates of each middle in each face's (u, v) projection, and the face's depth there
     a, b, c = a[~edge_on], b[~edge_on], c[~edge_on]
     p0, e1, e2 = a[:, [u, v]], (b - a)[:, [u, v]], (c - a)[:, [u, v]]
+    aw, e1w, e2w = a[:, w], (b - a)[:, w], (c - a)[:, w]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     corners = np.stack([p0, p0 + e1, p0 + e2])
     low, high = corners.min(axis=0), corners.max(axis=0)
@@ -389,7 +390,7 @@ def contour_edges(world: np.ndarray, faces: np.ndarray, u: int, v: int, toward: 
         l1 = (d[..., 0] * e2[near, 1] - d[..., 1] * e2[near, 0]) / det[near]
         l2 = (e1[near, 0] * d[..., 1] - e1[near, 1] * d[..., 0]) / det[near]
         inside = (l1 >= -1e-12) & (l2 >= -1e-12) & (l1 + l2 <= 1 + 1e-12)
-        depth = toward * (a[near, w] + l1 * (b - a)[near, w] + l2 * (c - a)[near, w])
+        depth = toward * (aw[near] + l1 * e1w[near] + l2 * e2w[near])
         hidden[start:start + 128] = (inside & (depth > toward * m[:, None, w] + eps)).any(axis=1)
     hidden = hidden.reshape(len(edges), pieces)
     segments = np.stack([ends[:, :-1], ends[:, 1:]], axis=2)[..., [u, v]]
