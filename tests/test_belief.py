@@ -13,7 +13,8 @@ from scipy.spatial import cKDTree
 from conftest import same_record
 from wbloc import Panda, load_scenario, run_trial
 from wbloc.experiments import SCENARIO_DIR, builders
-from wbloc.experiments.localization import PROBE_LEVEL, PROBE_PAST_M, SPREAD_PROBES, BeliefTracker
+from wbloc.experiments.localization import (PROBE_ACCEL, PROBE_LEVEL, PROBE_PAST_M, PROBE_REACHED_M, SPREAD_PROBES,
+                                           BeliefTracker, Probe)
 from wbloc.experiments.scenario import BeliefConfig
 from wbloc.hedac import HeatField
 from wbloc.hedac.grid import Box, Grid
@@ -212,6 +213,41 @@ def test_the_belief_closes_in_on_a_fixed_ball_near_each_side_of_the_cube(positio
     assert r["estimate_error_m"] <= 2 * s.belief.tolerance_m
 
 
+def _drive(model: Panda, probe: Probe, q: np.ndarray, ticks: int = 400) -> tuple[list[float], list[np.ndarray],
+                                                                              list[int]]:
+    """The probe's point speed [m/s], position and waypoints left after each tick, joints integrated at its
+    command."""
+    speeds, points, left = [], [], []
+    while not probe.done and len(speeds) < ticks:
+        before = model.link_states(q, [probe.link], probe.local[None]).point[0]
+        q = q + probe.command(model, q) * probe.dt
+        points.append(model.link_states(q, [probe.link], probe.local[None]).point[0])
+        speeds.append(float(np.linalg.norm(points[-1] - before)) / probe.dt)
+        left.append(len(probe.waypoints))
+    return speeds, points, left
+
+
+def test_a_probe_passes_its_way_round_without_stopping_and_reaches_its_end(model: Panda) -> None:
+    """Round a 90-degree corner to an end point: with pass_m the point keeps over half its speed on its way
+    round (from its first 0.2 m/s to the last leg's slowing down), where reaching every waypoint stops it; both reach the end within PROBE_REACHED_M, keep
+    the point's acceleration within PROBE_ACCEL (about: the joints follow the damped least squares),
+    and passing is the quicker."""
+    q = _path(model, 3, 1)[0]
+    start = model.link_states(q, [7], np.zeros((1, 3))).point[0]
+    corner, end = start + [0.0, 0.08, 0.0], start + [0.0, 0.08, -0.06]
+    runs = {}
+    for pass_m in (0.0, 0.03):
+        probe = Probe(7, np.zeros(3), [corner.copy(), corner + [0.0, 0.0, -0.01], end.copy()], 0.02, 0.2, pass_m)
+        speeds, points, left = _drive(model, probe, q.copy())
+        assert probe.done and probe.reached and np.linalg.norm(points[-1] - end) < PROBE_REACHED_M
+        cruising = next(k for k, v in enumerate(speeds) if v > 0.19)
+        way_round = [v for v, n in zip(speeds[cruising:], left[cruising:]) if n > 1]
+        velocities = np.diff(np.array(points), axis=0) / 0.02
+        assert np.max(np.linalg.norm(np.diff(velocities, axis=0), axis=1)) / 0.02 < 1.2 * PROBE_ACCEL
+        runs[pass_m] = (len(speeds), min(way_round))
+    assert runs[0.0][1] < 0.05 < 0.1 < runs[0.03][1] and runs[0.03][0] < runs[0.0][0]
+
+
 @pytest.mark.parametrize("consistent", [True, False], ids=["touch-on-a-ball", "outlier-touch"])
 def test_probes_around_a_concentrated_belief_then_hedac_explores_a_spread_one(model: Panda, consistent: bool) -> None:
     """A touch on a ball inside the box concentrates the belief: the probes aim at its mean. A touch no
@@ -262,7 +298,8 @@ def test_the_earlier_normal_touch_error_reproduces_its_records() -> None:
     offset): trial 0 of both belief variants as stored before the fitted Student-t error (every field)."""
     s = load_scenario(SCENARIO_DIR / "localization.toml")
     s = replace(s, belief=replace(s.belief, touch_model="isolation", point_dof=None, point_std_m=0.0035, outlier=0.12,
-                                  point_offset_m=0.0, probe_rule="spread", min_effective=0))
+                                  point_offset_m=0.0, probe_rule="spread", min_effective=0,
+                                  probe_speed_m_s=0.2, probe_pass_m=0.0))
     for line in (Path(__file__).parent / "data" / "belief_normal_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
         assert same_record(json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())), stored)

@@ -67,7 +67,10 @@ RUNS: dict[str, Run] = {
     "belief-isolation": Run(("run", *_BELIEF, "--set", 'belief.touch_model="isolation"', "--set",
                              "belief.point_std_m=0.00185", "--set", "belief.point_dof=1.4", "--set",
                              "belief.point_offset_m=-0.001", "--set", "belief.outlier=0.17", "--set",
-                             'belief.probe_rule="spread"', "--set", "belief.min_effective=0", "--out", "{out}")),
+                             'belief.probe_rule="spread"', "--set", "belief.min_effective=0", "--set",
+                             "belief.probe_speed_m_s=0.2", "--set", "belief.probe_pass_m=0", "--out", "{out}")),
+    "belief-reach": Run(("run", *_BELIEF, "--set", "belief.probe_speed_m_s=0.2", "--set", "belief.probe_pass_m=0",
+                         "--out", "{out}")),
     "table": Run(("run", "scenarios/table.toml", "--out", "{out}")),
     "shelf": Run(("run", "scenarios/shelf.toml", "--out", "{out}")),
     "parts": Run(("run", "scenarios/parts.toml", "--out", "{out}"), figures={"parts-scene.png": "scene.png"}),
@@ -415,9 +418,11 @@ def _paired_rows(a: dict, b: dict, value: Callable[[dict], float | None]) -> str
 
 
 #: The belief's variants side by side on the same trials: the bundled belief, claimed at the 99 % level, with
-#: its earlier probe rule, and the earlier touch likelihood (the isolated point alone).
+#: its earlier probe motion, with its earlier probe rule, and the earlier belief (the isolated point alone).
 BELIEF_RUNS = {"belief": "manifold, information (bundled)", "belief-99": "the same, claimed at 99 %",
-               "belief-spread": "manifold, spread", "belief-isolation": "isolation, spread (earlier)"}
+               "belief-reach": "the same, probes reaching each waypoint at 0.2 m/s",
+               "belief-spread": "manifold, spread", "belief-isolation": "isolation, spread, probes reaching each "
+                                                                        "waypoint (earlier)"}
 
 
 def belief_rules_table(results: Path) -> str:

@@ -54,9 +54,9 @@ UNREACHABLE = (3.0, 3.0, 0.5)
 #: Damping [m] of the probes' least squares; ticks between the belief's snapshots (figures).
 PROBE_DAMPING = 0.02
 SNAPSHOT_EVERY = 50
-#: Probes: transit and approach speeds [m/s], a waypoint reached within [m] or given up after [s], the
-#: angle [deg] between successive touch directions, how far past the believed surface the approach aims [m].
-PROBE_SPEED = 0.2
+#: Probes: approach speed [m/s] (the transit's is ``belief.probe_speed_m_s``), a waypoint reached within [m] or
+#: given up after [s], the angle [deg] between successive touch directions, how far past the believed surface the
+#: approach aims [m].
 PROBE_APPROACH = 0.08
 PROBE_REACHED_M = 0.004
 PROBE_LEG_S = 2.0
@@ -194,12 +194,16 @@ class Probe:
     surface: the ball is not there, which free space records).
 
     Each tick's command is the damped least-squares joint velocity that moves the point toward
-    its current waypoint at PROBE_GAIN times the distance, at most PROBE_SPEED (PROBE_APPROACH on
-    the last leg) [m/s], changing by at most PROBE_ACCEL.
+    its current waypoint at PROBE_GAIN times the distance, at most ``speed`` (PROBE_APPROACH on
+    the last leg) [m/s], changing by at most PROBE_ACCEL. A waypoint before the last counts as
+    passed within ``pass_m`` [m] (at most PROBE_REACHED_M: each is reached), so the point goes on
+    toward the next without slowing down.
     """
 
-    def __init__(self, link: int, local: np.ndarray, waypoints: list[np.ndarray], dt: float) -> None:
+    def __init__(self, link: int, local: np.ndarray, waypoints: list[np.ndarray], dt: float,
+                 speed: float = 0.2, pass_m: float = 0.0) -> None:
         self.link, self.local, self.waypoints, self.dt = link, local, waypoints, dt
+        self.speed, self.pass_m = speed, max(pass_m, PROBE_REACHED_M)
         self._ticks = 0
         self._v = np.zeros(3)  # the point's commanded velocity at the last tick [m/s]
         #: Whether the point reached the last waypoint (not only its leg's time ran out).
@@ -214,14 +218,15 @@ class Probe:
         point, jp = states.point[0], states.jacobian[0][:3]
         offset = self.waypoints[0] - point
         self._ticks += 1
-        if norm(offset) < PROBE_REACHED_M or self._ticks * self.dt > PROBE_LEG_S:
+        last = len(self.waypoints) == 1
+        if norm(offset) < (PROBE_REACHED_M if last else self.pass_m) or self._ticks * self.dt > PROBE_LEG_S:
             self.reached = norm(offset) < PROBE_REACHED_M
             self.waypoints.pop(0)
             self._ticks = 0
             if self.done:
                 return np.zeros(len(q))
             offset = self.waypoints[0] - point
-        speed = PROBE_APPROACH if len(self.waypoints) == 1 else PROBE_SPEED
+        speed = PROBE_APPROACH if len(self.waypoints) == 1 else self.speed
         v = offset * min(speed / max(norm(offset), 1e-9), PROBE_GAIN)
         change = v - self._v  # within PROBE_ACCEL: a jump in speed would cross the detector's thresholds
         step = PROBE_ACCEL * self.dt
@@ -458,7 +463,7 @@ class BeliefTracker:
         waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * way_round(u0, best),
                      centre + stand * best,
                      centre + (radius - PROBE_PAST_M) * best]
-        self._probe = Probe(link, local, waypoints, self.dt)
+        self._probe = Probe(link, local, waypoints, self.dt, self.config.probe_speed_m_s, self.config.probe_pass_m)
 
     def on_other(self) -> None:
         """A detection that was not the ball (the floor, the robot itself), or a threshold crossed with

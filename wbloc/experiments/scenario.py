@@ -516,6 +516,10 @@ class BeliefConfig(Config):
     belief's mean while half of it lies this close to the mean; a belief more
     spread (a touch it takes for an outlier) is probed at the centre the touch
     implies, a few times, then explored by HEDAC again, its target the belief.
+    probe_speed_m_s [m/s]: the probes' speed on their way round (they come in
+    at 0.08 m/s); probe_pass_m [m]: a probe's waypoint on the way round counts
+    as passed this close (0: each is reached, within 4 mm), so the probe turns
+    toward the next without slowing down.
     claim_level: the credible level whose radius must be ``tolerance_m`` (records
     and summaries keep reporting the 95 % radius). A hidden ``[object]``'s belief
     is over its pose on its support (``wbloc.sensing.pose``: always from the robot's
@@ -551,6 +555,8 @@ class BeliefConfig(Config):
     update_every: int = bounded(5, ge=1, le=1000)
     standoff_m: float = bounded(0.04, ge=0.01, le=0.3)
     probe_radius_m: float = bounded(0.05, gt=0, le=1.0)
+    probe_speed_m_s: float = bounded(0.2, gt=0, le=1.0)
+    probe_pass_m: float = bounded(0.0, ge=0, le=0.1)
     touch_model: Literal["isolation", "manifold"] = "isolation"
     probe_rule: Literal["spread", "information"] = "spread"
     surface_offset_m: float = bounded(-0.002, ge=-0.02, le=0.02)
