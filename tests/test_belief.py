@@ -227,25 +227,27 @@ def _drive(model: Panda, probe: Probe, q: np.ndarray, ticks: int = 400) -> tuple
     return speeds, points, left
 
 
-def test_a_probe_passes_its_way_round_without_stopping_and_reaches_its_end(model: Panda) -> None:
-    """Round a 90-degree corner to an end point: with pass_m the point keeps over half its speed on its way
-    round (from its first 0.2 m/s to the last leg's slowing down), where reaching every waypoint stops it; both reach the end within PROBE_REACHED_M, keep
-    the point's acceleration within PROBE_ACCEL (about: the joints follow the damped least squares),
-    and passing is the quicker."""
+def test_a_probe_cuts_the_corner_it_may_pass_and_reaches_its_end(model: Panda) -> None:
+    """Round a 90-degree corner to an end point at 0.15 m/s: passed within 3 cm, the corner keeps the point
+    at over half that speed about the tick it is passed, where reaching it stops the point; both cruise within the speed, reach the end within PROBE_REACHED_M (however far off it may be
+    passed), keep the point's acceleration within PROBE_ACCEL (about: the joints follow the damped least
+    squares), and cutting the corner is the quicker."""
     q = _path(model, 3, 1)[0]
     start = model.link_states(q, [7], np.zeros((1, 3))).point[0]
     corner, end = start + [0.0, 0.08, 0.0], start + [0.0, 0.08, -0.06]
-    runs = {}
-    for pass_m in (0.0, 0.03):
-        probe = Probe(7, np.zeros(3), [corner.copy(), corner + [0.0, 0.0, -0.01], end.copy()], 0.02, 0.2, pass_m)
+    speed, runs = 0.15, {}
+    for within in (PROBE_REACHED_M, 0.03):
+        probe = Probe(7, np.zeros(3), [corner.copy(), corner + [0.0, 0.0, -0.01], end.copy()], 0.02, speed,
+                      [within, PROBE_REACHED_M, 0.05])
         speeds, points, left = _drive(model, probe, q.copy())
         assert probe.done and probe.reached and np.linalg.norm(points[-1] - end) < PROBE_REACHED_M
-        cruising = next(k for k, v in enumerate(speeds) if v > 0.19)
-        way_round = [v for v, n in zip(speeds[cruising:], left[cruising:]) if n > 1]
-        velocities = np.diff(np.array(points), axis=0) / 0.02
-        assert np.max(np.linalg.norm(np.diff(velocities, axis=0), axis=1)) / 0.02 < 1.2 * PROBE_ACCEL
-        runs[pass_m] = (len(speeds), min(way_round))
-    assert runs[0.0][1] < 0.05 < 0.1 < runs[0.03][1] and runs[0.03][0] < runs[0.0][0]
+        assert max(speeds) < 1.01 * speed
+        turn = left.index(2)  # the tick the corner was passed or reached: the speed about it
+        way_round = speeds[turn - 2:turn + 3]
+        velocities = np.diff(np.array(points), axis=0) / probe.dt
+        assert np.max(np.linalg.norm(np.diff(velocities, axis=0), axis=1)) / probe.dt < 1.2 * PROBE_ACCEL
+        runs[within] = (len(speeds), min(way_round))
+    assert runs[PROBE_REACHED_M][1] < 0.05 < speed / 2 < runs[0.03][1] and runs[0.03][0] < runs[PROBE_REACHED_M][0]
 
 
 @pytest.mark.parametrize("consistent", [True, False], ids=["touch-on-a-ball", "outlier-touch"])

@@ -182,6 +182,8 @@ EXTREMES = [
     ("localization", "detector", "thresholds", "[0.1, 0.1]", "detector.thresholds"),
     ("localization", "detector", "noise_std", "inf", "detector.noise_std"),
     ("localization", "robot", "base", "[0.0, 0.0, 1e300]", "robot.base[2]"),
+    ("localization", "belief", "probe_pass_m", "0.04", "belief.probe_pass_m"),  # the standoff: no back-off
+    ("localization", "belief", "probe_speed_m_s", "0.0", "belief.probe_speed_m_s"),
 ]
 
 

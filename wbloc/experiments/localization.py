@@ -54,9 +54,9 @@ UNREACHABLE = (3.0, 3.0, 0.5)
 #: Damping [m] of the probes' least squares; ticks between the belief's snapshots (figures).
 PROBE_DAMPING = 0.02
 SNAPSHOT_EVERY = 50
-#: Probes: approach speed [m/s] (the transit's is ``belief.probe_speed_m_s``), a waypoint reached within [m] or
-#: given up after [s], the angle [deg] between successive touch directions, how far past the believed surface the
-#: approach aims [m].
+#: Probes: approach speed [m/s] (the transit's is ``belief.probe_speed_m_s``), a waypoint reached within [m] (the
+#: back-off and the way round's corner: passed within ``belief.probe_pass_m``) or given up after [s], the angle
+#: [deg] between successive touch directions, how far past the believed surface the approach aims [m].
 PROBE_APPROACH = 0.08
 PROBE_REACHED_M = 0.004
 PROBE_LEG_S = 2.0
@@ -194,16 +194,17 @@ class Probe:
     surface: the ball is not there, which free space records).
 
     Each tick's command is the damped least-squares joint velocity that moves the point toward
-    its current waypoint at PROBE_GAIN times the distance, at most ``speed`` (PROBE_APPROACH on
-    the last leg) [m/s], changing by at most PROBE_ACCEL. A waypoint before the last counts as
-    passed within ``pass_m`` [m] (at most PROBE_REACHED_M: each is reached), so the point goes on
-    toward the next without slowing down.
+    its current waypoint at PROBE_GAIN times the distance, at most ``speed`` [m/s] (PROBE_APPROACH
+    on the last leg), changing by at most PROBE_ACCEL. Waypoint k counts as reached within
+    ``within[k]`` [m] (default: each within PROBE_REACHED_M; the last always is): one the
+    point passes farther off is a corner it cuts without slowing down.
     """
 
-    def __init__(self, link: int, local: np.ndarray, waypoints: list[np.ndarray], dt: float,
-                 speed: float = 0.2, pass_m: float = 0.0) -> None:
-        self.link, self.local, self.waypoints, self.dt = link, local, waypoints, dt
-        self.speed, self.pass_m = speed, max(pass_m, PROBE_REACHED_M)
+    def __init__(self, link: int, local: np.ndarray, waypoints: list[np.ndarray], dt: float, speed: float,
+                 within: list[float] | None = None) -> None:
+        self.link, self.local, self.waypoints, self.dt, self.speed = link, local, waypoints, dt, speed
+        self._within = [PROBE_REACHED_M] * len(waypoints) if within is None else \
+            [*within[:len(waypoints) - 1], PROBE_REACHED_M]
         self._ticks = 0
         self._v = np.zeros(3)  # the point's commanded velocity at the last tick [m/s]
         #: Whether the point reached the last waypoint (not only its leg's time ran out).
@@ -218,10 +219,10 @@ class Probe:
         point, jp = states.point[0], states.jacobian[0][:3]
         offset = self.waypoints[0] - point
         self._ticks += 1
-        last = len(self.waypoints) == 1
-        if norm(offset) < (PROBE_REACHED_M if last else self.pass_m) or self._ticks * self.dt > PROBE_LEG_S:
+        if norm(offset) < self._within[0] or self._ticks * self.dt > PROBE_LEG_S:
             self.reached = norm(offset) < PROBE_REACHED_M
             self.waypoints.pop(0)
+            self._within.pop(0)
             self._ticks = 0
             if self.done:
                 return np.zeros(len(q))
@@ -463,7 +464,10 @@ class BeliefTracker:
         waypoints = [centre + stand * u0, centre + (stand + self.config.standoff_m) * way_round(u0, best),
                      centre + stand * best,
                      centre + (radius - PROBE_PAST_M) * best]
-        self._probe = Probe(link, local, waypoints, self.dt, self.config.probe_speed_m_s, self.config.probe_pass_m)
+        # the back-off and the way round's corner are passed within probe_pass_m; the approach starts where planned
+        passed = max(self.config.probe_pass_m, PROBE_REACHED_M)
+        self._probe = Probe(link, local, waypoints, self.dt, self.config.probe_speed_m_s,
+                            [passed, passed, PROBE_REACHED_M, PROBE_REACHED_M])
 
     def on_other(self) -> None:
         """A detection that was not the ball (the floor, the robot itself), or a threshold crossed with

@@ -517,9 +517,11 @@ class BeliefConfig(Config):
     spread (a touch it takes for an outlier) is probed at the centre the touch
     implies, a few times, then explored by HEDAC again, its target the belief.
     probe_speed_m_s [m/s]: the probes' speed on their way round (they come in
-    at 0.08 m/s); probe_pass_m [m]: a probe's waypoint on the way round counts
-    as passed this close (0: each is reached, within 4 mm), so the probe turns
-    toward the next without slowing down.
+    at 0.08 m/s); probe_pass_m [m]: a probe's back-off (``standoff_m`` off the
+    believed surface) and the corner of its way round count as passed this close
+    (under 4 mm: each is reached, within 4 mm), so the probe turns toward the next
+    without slowing down; its approach starts where it was planned (reached);
+    less than ``standoff_m``.
     claim_level: the credible level whose radius must be ``tolerance_m`` (records
     and summaries keep reporting the 95 % radius). A hidden ``[object]``'s belief
     is over its pose on its support (``wbloc.sensing.pose``: always from the robot's
@@ -568,6 +570,9 @@ class BeliefConfig(Config):
         if self.min_effective > self.particles:
             raise ScenarioError(f"at most particles ({self.particles}): the belief could never say localized",
                                 "min_effective")
+        if self.probe_pass_m >= self.standoff_m:
+            raise ScenarioError(f"must be less than standoff_m ({self.standoff_m}): the probes would not back off",
+                                "probe_pass_m")
         if self.touch_model == "manifold" and self.point_dof is None:
             raise ScenarioError("needed with touch_model = \"manifold\" (the error along the manifold)", "point_dof")
 
