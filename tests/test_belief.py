@@ -229,9 +229,10 @@ def _drive(model: Panda, probe: Probe, q: np.ndarray, ticks: int = 400) -> tuple
 
 def test_a_probe_cuts_the_corner_it_may_pass_and_reaches_its_end(model: Panda) -> None:
     """Round a 90-degree corner to an end point at 0.15 m/s: passed within 3 cm, the corner keeps the point
-    at over half that speed about the tick it is passed, where reaching it stops the point; both cruise within the speed, reach the end within PROBE_REACHED_M (however far off it may be
-    passed), keep the point's acceleration within PROBE_ACCEL (about: the joints follow the damped least
-    squares), and cutting the corner is the quicker."""
+    at over half that speed about the tick it is passed, where reaching it stops the point; both cruise
+    within the speed, reach the end within PROBE_REACHED_M (however far off it may be passed), keep the
+    point's acceleration within PROBE_ACCEL (about: the joints follow the damped least squares), and cutting
+    the corner is the quicker."""
     q = _path(model, 3, 1)[0]
     start = model.link_states(q, [7], np.zeros((1, 3))).point[0]
     corner, end = start + [0.0, 0.08, 0.0], start + [0.0, 0.08, -0.06]

@@ -191,8 +191,7 @@ def test_the_isolation_belief_reproduces_its_records() -> None:
     s = load_scenario(SCENARIO_DIR / "localization.toml")
     s = replace(s, belief=replace(s.belief, touch_model="isolation", point_dof=1.4, point_std_m=0.00185,
                                   point_offset_m=-0.001, outlier=0.17, repeat_m=0.007, probe_rule="spread",
-                                  min_effective=0,
-                                  probe_speed_m_s=0.2, probe_pass_m=0.0))
+                                  min_effective=0, probe_speed_m_s=0.2, probe_pass_m=0.0))
     for line in (Path(__file__).parent / "data" / "belief_isolation_t_trial0.jsonl").read_text().splitlines():
         stored = json.loads(line)
         assert same_record(json.loads(json.dumps(run_trial(s, stored["variant"], 0).to_dict())), stored)

@@ -421,8 +421,8 @@ def _paired_rows(a: dict, b: dict, value: Callable[[dict], float | None]) -> str
 #: its earlier probe motion, with its earlier probe rule, and the earlier belief (the isolated point alone).
 BELIEF_RUNS = {"belief": "manifold, information (bundled)", "belief-99": "the same, claimed at 99 %",
                "belief-reach": "the same, probes reaching each waypoint at 0.2 m/s",
-               "belief-spread": "manifold, spread", "belief-isolation": "isolation, spread, probes reaching each "
-                                                                        "waypoint (earlier)"}
+               "belief-spread": "manifold, spread",
+               "belief-isolation": "isolation, spread, probes reaching each waypoint (earlier)"}
 
 
 def belief_rules_table(results: Path) -> str:

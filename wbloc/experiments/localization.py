@@ -202,9 +202,10 @@ class Probe:
 
     def __init__(self, link: int, local: np.ndarray, waypoints: list[np.ndarray], dt: float, speed: float,
                  within: list[float] | None = None) -> None:
+        if within is not None and len(within) != len(waypoints):
+            raise ValueError(f"one distance per waypoint: {len(within)} for {len(waypoints)}")
         self.link, self.local, self.waypoints, self.dt, self.speed = link, local, waypoints, dt, speed
-        self._within = [PROBE_REACHED_M] * len(waypoints) if within is None else \
-            [*within[:len(waypoints) - 1], PROBE_REACHED_M]
+        self._within = [PROBE_REACHED_M] * len(waypoints) if within is None else [*within[:-1], PROBE_REACHED_M]
         self._ticks = 0
         self._v = np.zeros(3)  # the point's commanded velocity at the last tick [m/s]
         #: Whether the point reached the last waypoint (not only its leg's time ran out).
