@@ -10,6 +10,7 @@ from wbloc.hedac._fast.control import WEIGHTING, CommandGains, CommandLayout, Ra
 from wbloc.hedac.agents import Agents
 from wbloc.hedac.field import HeatField
 from wbloc.hedac.policy import ControlGains, PolicyContext, Tick
+from wbloc.hedac.retreat import Retreat
 from wbloc.robots.base import LinkStates, Robot
 
 class Explorer:
@@ -39,6 +40,9 @@ class Explorer:
         if self._fast:
             self._prepare_fast()
         self._last: tuple[np.ndarray, LinkStates] | None = None  # the configuration last covered
+        #: Backs off a stall towards the middle of the joint ranges (``gains.stall_s`` > 0), else None.
+        self.retreat = None if gains.stall_s == 0 else \
+            Retreat(gains.stall_s, gains.stall_m, gains.retreat_s, dt, (robot.limits.lower + robot.limits.upper) / 2)
         self._positions = np.zeros((len(agents), robot.dim))
 
     @classmethod
@@ -69,8 +73,9 @@ class Explorer:
         """Algorithm 1 once at configuration q: cover, diffuse, weigh, agree on q_dot."""
         states = self.robot.link_states(q, self._links, self._coms)
         ergodicity = self._cover(states)
-        q_dot, twists = self._command(np.asarray(q, dtype=float), states)
-        return Tick(q_dot, self._positions_now(), ergodicity, twists)
+        q = np.asarray(q, dtype=float)
+        q_dot, twists = self._command(q, states)
+        return Tick(self._back_off(q, states, q_dot), self._positions_now(), ergodicity, twists)
 
     def cover(self, q: np.ndarray) -> float:
         """Eqs. 6-9, 1-5: the agents at ``q`` cover the field over one tick, which diffuses; the ergodicity."""
@@ -89,6 +94,17 @@ class Explorer:
         q = np.asarray(q, dtype=float)
         states = self._states_at(q)
         return self._consensus(q, states, self._positions_now()[self._act], np.asarray(forces, dtype=float))
+
+    def back_off(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
+        """``q_dot`` at ``q``, or the retreat's command while a stall backs off (:attr:`retreat`); call once a
+        tick, after :meth:`cover` at ``q``."""
+        q = np.asarray(q, dtype=float)
+        return self._back_off(q, self._states_at(q), q_dot)
+
+    def _back_off(self, q: np.ndarray, states: LinkStates, q_dot: np.ndarray) -> np.ndarray:
+        if self.retreat is None:
+            return q_dot
+        return self.retreat.command(q, states.point[self._active_bodies], q_dot)
 
     def _states_at(self, q: np.ndarray) -> LinkStates:
         """The link states at q, the agents placed there (reused from the last cover at the same q)."""

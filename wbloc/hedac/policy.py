@@ -31,12 +31,18 @@ class ControlGains(Config):
     speed:     [m/s] norm of the linear part of the largest desired twist (eq. 14);
                the least-squares consensus and damping make the achieved speed lower.
     moment_scale: [1/m] unit of the moment arm in eq. 14's identity inertia.
+    stall_s:   [s] back off towards the middle of the joint ranges when no active body's point has moved
+               ``stall_m`` [m] in this long, for ``retreat_s`` [s] (:mod:`wbloc.hedac.retreat`; not in the
+               paper); 0: never.
     """
 
     weighting: Weighting = "local"
     damping: float = bounded(0.05, ge=0, le=10)
     speed: float = bounded(0.2, gt=0, le=10)
     moment_scale: float = bounded(1.0, gt=0, le=1e4)
+    stall_s: float = bounded(0.0, ge=0, le=600)
+    stall_m: float = bounded(0.03, gt=0, le=1)
+    retreat_s: float = bounded(1.5, gt=0, le=60)
 
 
 class Tick(NamedTuple):

@@ -195,7 +195,7 @@ class SmcExplorer:
         at = np.clip(x[self._active], box.lower, box.upper)
         forces = self._weights[:, None] * smc_direction(self.basis, self.sobolev, s, at)
         q_dot, twists = self.explorer.drive(q, forces)
-        return Tick(q_dot, x, ergodicity, twists)
+        return Tick(self.explorer.back_off(q, q_dot), x, ergodicity, twists)
 
 
 __all__ = ["DEFAULT_ORDER", "CosineBasis", "SmcExplorer", "smc_direction", "smc_metric"]
