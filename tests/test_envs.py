@@ -105,6 +105,16 @@ def test_hedac_policy_gives_the_command_lines_record_whatever_the_reward() -> No
         env.close()
 
 
+def test_hedac_policy_backs_off_a_stall_as_the_command_lines_trial_does() -> None:
+    """A window so short that the arm stalls within seconds: the episode retreats as the trial does."""
+    s = _scenario(4.0).with_values({"control.stall_s": 0.1, "control.stall_m": 0.05, "control.retreat_s": 0.2})
+    env = gymnasium.make("wbloc/Touch-v0", scenario=s, spaces="raw")
+    _, info, _ = _play(env, s.run.seed, 1)
+    assert env.unwrapped.explorer.retreat.retreats > 0
+    assert info["record"] == wbloc.run_trial(s, "links5-7", 1).to_dict()
+    env.close()
+
+
 def test_dense_rewards_add_up_to_what_the_belief_learned() -> None:
     s = _scenario(6.0)
     swept = gymnasium.make("wbloc/Touch-v0", scenario=s, reward="swept")

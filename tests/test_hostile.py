@@ -170,6 +170,7 @@ EXTREMES = [
     ("planar_x", "control", "stall_s", "-1.0", "control.stall_s"),
     ("planar_x", "control", "stall_m", "0", "control.stall_m"),
     ("planar_x", "control", "retreat_s", "1e9", "control.retreat_s"),
+    ("planar_x", "control", "stall_s", "0.001", "control.stall_s"),  # under two ticks
     ("planar_gmm", "target", "weights", "[1e308, 1e308]", "target.weights[0]"),
     ("planar_gmm", "target", "sigmas", "[[1e-300, 0.1], [0.1, 0.1]]", "target.sigmas[0][0]"),
     ("planar_gmm", "target", "means", "[[1e308, 0.5], [0.5, 0.5]]", "target.means[0][0]"),

@@ -1,4 +1,4 @@
-"""A stalled explorer backs off towards its start configuration, and only a stalled one."""
+"""A stalled explorer backs off towards the middle of its joint ranges, and only a stalled one."""
 
 import numpy as np
 import pytest
@@ -8,14 +8,18 @@ from hypothesis import strategies as st
 from wbloc import load_scenario
 from wbloc.experiments import SCENARIO_DIR
 from wbloc.experiments.localization import LocalizationTrial, explore
+from wbloc.errors import ScenarioError
 from wbloc.hedac.retreat import RETREAT_GAIN, RETREAT_RATE, Retreat
+from wbloc.robots.base import JointLimits
 
 DT = 0.02
 
 
 def test_a_stall_backs_off_towards_its_home_for_its_time_then_hands_back() -> None:
     home, q = np.zeros(7), np.linspace(-1.0, 1.0, 7)
-    retreat = Retreat(stall_s=1.0, stall_m=0.03, retreat_s=0.5, dt=DT, home=home)
+    limits = JointLimits(np.full(7, -2.0), np.full(7, 2.0), np.full(7, 2.0))
+    retreat = Retreat(stall_s=1.0, stall_m=0.03, retreat_s=0.5, dt=DT, limits=limits)
+    assert np.array_equal(retreat.home, home)
     still = np.array([[0.5, 0.0, 0.3], [0.6, 0.1, 0.3]])
     command = np.full(7, 0.01)
     out = [retreat.command(q, still + 0.001 * k / 50, command) for k in range(50)]
@@ -31,7 +35,8 @@ def test_a_stall_backs_off_towards_its_home_for_its_time_then_hands_back() -> No
 @settings(max_examples=30, deadline=None)
 def test_a_body_that_moves_its_distance_in_every_window_never_retreats(step: float, body: int) -> None:
     """One body's point moving ``step`` per window (the others still) is no stall."""
-    retreat = Retreat(stall_s=0.5, stall_m=0.03, retreat_s=0.5, dt=DT, home=np.ones(7))
+    limits = JointLimits(np.zeros(7), np.full(7, 2.0), np.full(7, 2.0))
+    retreat = Retreat(stall_s=0.5, stall_m=0.03, retreat_s=0.5, dt=DT, limits=limits)
     points = np.zeros((3, 3))
     command = np.ones(7)
     for k in range(400):
@@ -40,16 +45,34 @@ def test_a_body_that_moves_its_distance_in_every_window_never_retreats(step: flo
     assert retreat.retreats == 0
 
 
-def test_no_stall_setting_no_retreat() -> None:
+def test_the_retreat_keeps_a_slow_robots_velocity_limits() -> None:
+    limits = JointLimits(np.full(3, -3.0), np.full(3, 3.0), np.array([0.3, 0.1, 1.0]))
+    retreat = Retreat(stall_s=0.1, stall_m=0.03, retreat_s=1.0, dt=DT, limits=limits)
+    q, points = np.array([2.0, -2.0, 0.1]), np.zeros((2, 2))
+    commands = [retreat.command(q, points, np.zeros(3)) for _ in range(10)]
+    assert retreat.retreats == 1
+    np.testing.assert_allclose(commands[-1], [-0.3, 0.1, -2 * 0.1])  # the limits, else the gain
+
+
+def test_table_backs_off_towards_mid_range_and_without_a_window_nothing_does() -> None:
     from wbloc.experiments import builders
     s = load_scenario(SCENARIO_DIR / "table.toml")
-    assert s.control.stall_s > 0  # the clutter's scenario backs off
+    assert s.control.stall_s > 0
     robot = builders.make_robot(s.robot)
     retreat = builders.make_policy(s, robot, "links5-7").retreat
     assert retreat is not None
-    np.testing.assert_allclose(retreat.home, (robot.limits.lower + robot.limits.upper) / 2)  # mid-range
+    np.testing.assert_allclose(retreat.home, (robot.limits.lower + robot.limits.upper) / 2)
     bare = s.with_values({"control.stall_s": 0})
     assert builders.make_policy(bare, robot, "links5-7").retreat is None
+
+
+@pytest.mark.parametrize("values,field", [({"control.stall_s": 0.03}, "control.stall_s"),
+                                          ({"control.retreat_s": 0.01}, "control.retreat_s")])
+def test_a_window_or_retreat_shorter_than_its_ticks_is_refused_naming_it(values: dict, field: str) -> None:
+    s = load_scenario(SCENARIO_DIR / "table.toml")
+    with pytest.raises(ScenarioError) as caught:
+        s.with_values(values).check()
+    assert caught.value.field == field and "\n" not in str(caught.value)
 
 
 @pytest.mark.parametrize("stall_s,found", [(0.0, False), (None, True)])

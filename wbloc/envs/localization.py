@@ -276,5 +276,6 @@ class HedacPolicy:
         self.env = env.unwrapped
 
     def __call__(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        q_dot, _ = self.env.explorer.command(self.env.trial.search.q)
-        return self.env.action(q_dot)
+        q = self.env.trial.search.q
+        q_dot, _ = self.env.explorer.command(q)
+        return self.env.action(self.env.explorer.back_off(q, q_dot))

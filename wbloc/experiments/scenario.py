@@ -870,6 +870,13 @@ class Scenario(Config):
         modes = self.smc.order ** grid.dim
         if modes > MAX_SMC_MODES and any(v.policy == "smc" for v in self.variants):
             raise ScenarioError(f"{modes} cosine modes in {grid.dim}-D is more than {MAX_SMC_MODES}", "smc.order")
+        c = self.control
+        if c.stall_s and c.stall_s < 2 * self.run.dt:
+            raise ScenarioError(f"a stall window of {c.stall_s:g} s is shorter than two control ticks "
+                                f"(run.dt = {self.run.dt:g} s); 0 turns it off", "control.stall_s")
+        if c.stall_s and c.retreat_s < self.run.dt:
+            raise ScenarioError(f"a retreat of {c.retreat_s:g} s is shorter than one control tick "
+                                f"(run.dt = {self.run.dt:g} s)", "control.retreat_s")
         if self.kind == "localization" and self.run.dt < 1.0 / self.world.physics_hz:
             raise ScenarioError(f"a control tick of {self.run.dt:g} s is shorter than one physics step "
                                 f"(1 / world.physics_hz = {1 / self.world.physics_hz:g} s)", "run.dt")

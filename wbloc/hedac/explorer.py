@@ -18,8 +18,9 @@ class Explorer:
 
     A tick is :meth:`cover` (eqs. 6-9, 1-5: the agents at q cover the field,
     which diffuses) then :meth:`command` (eqs. 10-19: the field at the agents
-    gives q_dot); both are public so that an environment can cover for any
-    policy and HEDAC can command from the same field.
+    gives q_dot) and :meth:`back_off` (the command, or a stall's retreat:
+    :mod:`wbloc.hedac.retreat`); they are public so that an environment can
+    cover for any policy and HEDAC can command from the same field.
     """
 
     def __init__(self, robot: Robot, agents: Agents, field: HeatField, gains: ControlGains, dt: float):
@@ -42,7 +43,7 @@ class Explorer:
         self._last: tuple[np.ndarray, LinkStates] | None = None  # the configuration last covered
         #: Backs off a stall towards the middle of the joint ranges (``gains.stall_s`` > 0), else None.
         self.retreat = None if gains.stall_s == 0 else \
-            Retreat(gains.stall_s, gains.stall_m, gains.retreat_s, dt, (robot.limits.lower + robot.limits.upper) / 2)
+            Retreat(gains.stall_s, gains.stall_m, gains.retreat_s, dt, robot.limits)
         self._positions = np.zeros((len(agents), robot.dim))
 
     @classmethod
@@ -97,7 +98,9 @@ class Explorer:
 
     def back_off(self, q: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
         """``q_dot`` at ``q``, or the retreat's command while a stall backs off (:attr:`retreat`); call once a
-        tick, after :meth:`cover` at ``q``."""
+        tick, after :meth:`cover` at ``q`` (:meth:`tick` does)."""
+        if self.retreat is None:
+            return q_dot
         q = np.asarray(q, dtype=float)
         return self._back_off(q, self._states_at(q), q_dot)
 

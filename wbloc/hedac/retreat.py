@@ -4,10 +4,11 @@ Among known obstacles the consensus (eqs. 17-19) can settle where the field pull
 into a margin or past a joint limit: joints at their limits, a link held at the margin, a command
 of a few hundredths of a rad/s, for the rest of the trial. The field does not free it: the heat the
 links are pulled towards lies where they cannot go from there. A :class:`Retreat` sees the stall
-in the robot's own kinematics (no active body's point has moved ``stall_m`` in the last
-``stall_s``) and then commands the joints towards the middle of their ranges, away from the limits the
-stall holds them at, for ``retreat_s``, while the agents go on covering; the consensus takes over again
-from there. (Backing off towards the start configuration instead freed fewer wedged arms on the table:
+in the robot's own kinematics (every active body's point within ``stall_m`` of where it was
+``stall_s`` ago) and then commands the joints towards the middle of their ranges, away from the limits
+the stall holds them at, for ``retreat_s``, while the agents go on covering; the consensus takes over
+again from there. It watches every tick the explorer is asked for, also while something else drives
+(a belief's probe, the detector's touch-and-release), whose command then stands in for its own. (Backing off towards the start configuration instead freed fewer wedged arms on the table:
 the field pulled them back into the same wedge; docs/architecture.md, Decisions.)
 """
 
@@ -16,6 +17,8 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+
+from wbloc.robots.base import JointLimits
 
 #: [1/s] the retreat's joint rates per radian from the configuration it backs off towards; their bound [rad/s].
 RETREAT_GAIN = 2.0
@@ -26,15 +29,17 @@ class Retreat:
     """Watches the active bodies' points tick by tick and overrides the command while it backs off.
 
     ``stall_s`` [s] the window, ``stall_m`` [m] the least displacement of some body's point over it
-    that is not a stall, ``retreat_s`` [s] how long it backs off, ``dt`` [s] the control tick, ``home`` (n,)
-    [rad] the configuration it backs off towards.
+    that is not a stall, ``retreat_s`` [s] how long it backs off, ``dt`` [s] the control tick, ``limits``
+    the robot's joint limits: it backs off towards the middle of their ranges (:attr:`home`), within them.
     """
 
-    def __init__(self, stall_s: float, stall_m: float, retreat_s: float, dt: float, home: np.ndarray) -> None:
+    def __init__(self, stall_s: float, stall_m: float, retreat_s: float, dt: float, limits: JointLimits) -> None:
         self.window = max(1, int(round(stall_s / dt)))
         self._stall_sq = stall_m * stall_m
         self.retreat_ticks = max(1, int(round(retreat_s / dt)))
-        self.home = np.array(home, dtype=float)
+        self.limits, self.dt = limits, dt
+        #: (n,) [rad] the configuration it backs off towards.
+        self.home = (limits.lower + limits.upper) / 2
         self._points: deque[np.ndarray] = deque(maxlen=self.window + 1)
         self._left = 0
         #: How many times it backed off.
@@ -60,7 +65,8 @@ class Retreat:
         return self._towards_home(q)
 
     def _towards_home(self, q: np.ndarray) -> np.ndarray:
-        return np.clip(RETREAT_GAIN * (self.home - q), -RETREAT_RATE, RETREAT_RATE)
+        rates = np.clip(RETREAT_GAIN * (self.home - q), -RETREAT_RATE, RETREAT_RATE)
+        return self.limits.admissible(q, rates, self.dt)
 
 
 __all__ = ["RETREAT_GAIN", "RETREAT_RATE", "Retreat"]
