@@ -31,9 +31,9 @@ class ControlGains(Config):
     speed:     [m/s] norm of the linear part of the largest desired twist (eq. 14);
                the least-squares consensus and damping make the achieved speed lower.
     moment_scale: [1/m] unit of the moment arm in eq. 14's identity inertia.
-    stall_s:   [s] back off towards the middle of the joint ranges when no active body's point has moved
-               ``stall_m`` [m] in this long, for ``retreat_s`` [s] (:mod:`wbloc.hedac.retreat`; not in the
-               paper); 0: never.
+    stall_s:   [s] back off towards the middle of the joint ranges, for ``retreat_s`` [s], when every
+               active body's point is within ``stall_m`` [m] of where it was this long before
+               (:mod:`wbloc.hedac.retreat`; not in the paper); 0: never.
     """
 
     weighting: Weighting = "local"

@@ -7,9 +7,11 @@ links are pulled towards lies where they cannot go from there. A :class:`Retreat
 in the robot's own kinematics (every active body's point within ``stall_m`` of where it was
 ``stall_s`` ago) and then commands the joints towards the middle of their ranges, away from the limits
 the stall holds them at, for ``retreat_s``, while the agents go on covering; the consensus takes over
-again from there. It watches every tick the explorer is asked for, also while something else drives
-(a belief's probe, the detector's touch-and-release), whose command then stands in for its own. (Backing off towards the start configuration instead freed fewer wedged arms on the table:
-the field pulled them back into the same wedge; docs/architecture.md, Decisions.)
+again from there. (Backing off towards the start configuration instead freed fewer wedged arms on the
+table: the field pulled them back into the same wedge; docs/architecture.md, Decisions.)
+
+It watches every tick the explorer is asked for, also while something else drives (a belief's probe,
+the detector's touch-and-release), whose command then stands in for its own.
 """
 
 from __future__ import annotations
