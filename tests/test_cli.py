@@ -276,7 +276,7 @@ def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monke
     assert main(["check", "--set", "world.budget_s=1"]) == 0  # compiles (and caches) the kernels, or loads them
     capsys.readouterr()
     assert wbloc.hedac.kernels_cached()
-    monkeypatch.setattr(field._diffuse._cache._cache_file, "_source_stamp", b"another file's")
+    monkeypatch.setattr(field._diffuse_serial._cache._cache_file, "_source_stamp", b"another file's")
     assert not wbloc.hedac.kernels_cached()  # the index is stale: its kernels would compile again
     monkeypatch.undo()
     assert main(["check", "--set", "world.budget_s=1"]) == 0

@@ -123,6 +123,23 @@ def _neighbours(coarse: SurfacePoints, fine: SurfacePoints, radius: float) -> li
     return out
 
 
+#: The neighbours of this process's isolators, by the identity of their candidates (the trials' builders
+#: share theirs): a tenth of a second a trial. At most NEAR_KEPT entries, the oldest dropped first.
+_NEAR: dict[tuple[int, int, float], tuple[SurfacePoints, SurfacePoints, list[np.ndarray]]] = {}
+NEAR_KEPT = 4
+
+
+def _shared_neighbours(coarse: SurfacePoints, fine: SurfacePoints, radius: float) -> list[np.ndarray]:
+    """:func:`_neighbours`, computed once per process for the same candidate objects."""
+    key = (id(coarse), id(fine), radius)
+    hit = _NEAR.get(key)
+    if hit is None or hit[0] is not coarse or hit[1] is not fine:
+        while len(_NEAR) >= NEAR_KEPT:
+            del _NEAR[next(iter(_NEAR))]
+        hit = _NEAR[key] = (coarse, fine, _neighbours(coarse, fine, radius))
+    return hit[2]
+
+
 class ContactIsolator:
     """Isolate a single contact on the robot from its residual, coarse to fine.
 
@@ -136,7 +153,7 @@ class ContactIsolator:
                  keep: int = 4, friction: float = FRICTION, link_factor: float = 8.0) -> None:
         self.model, self.coarse, self.fine = model, coarse, fine
         self.refine_near, self.keep, self.friction, self.link_factor = refine_near, keep, friction, link_factor
-        self._near = _neighbours(coarse, fine, refine_near)
+        self._near = _shared_neighbours(coarse, fine, refine_near)
 
     @classmethod
     def sampled(cls, model: Panda, seed: int = 0) -> ContactIsolator:

@@ -37,10 +37,12 @@ def observer_step(q_prev, qd_prev, qd, tau, dt, gain, total, r, gravity, base, o
     n = len(qd)
     zero3, zero = np.zeros(3), np.zeros(n)
     cqg, mdq, dqd = np.empty(n), np.empty(n), np.empty(n)
-    chain_torques(q_prev, qd_prev, zero, base, origins, axes, gravity, masses, coms, inertias, cqg)  # C q_dot + g
+    qp, qdp = np.empty(n), np.empty(n)  # arrays whatever the caller passes: chain_torques compiles once (seconds)
     for j in range(n):
+        qp[j], qdp[j] = q_prev[j], qd_prev[j]
         dqd[j] = qd[j] - qd_prev[j]
-    chain_torques(q_prev, zero, dqd, base, origins, axes, zero3, masses, coms, inertias, mdq)  # M dq_dot
+    chain_torques(qp, qdp, zero, base, origins, axes, gravity, masses, coms, inertias, cqg)  # C q_dot + g
+    chain_torques(qp, zero, dqd, base, origins, axes, zero3, masses, coms, inertias, mdq)  # M dq_dot
     for j in range(n):
         total[j] += mdq[j] - dt * (tau[j] - cqg[j] + r[j])
         r[j] = gain * total[j]

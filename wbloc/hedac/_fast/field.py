@@ -222,13 +222,22 @@ def _diffuse(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work):
     its source. Every cell is computed the same way whatever the number of chunks.
     """
     chunks = work.shape[0]
+    if chunks == 1:  # no parallel region to enter (a worker woken for it: us, ms on a busy machine)
+        _diffuse_serial(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work)
+        return
     for _ in range(n_sub):
         _save_halos(u, work)
-        if chunks == 1:  # no parallel region to enter (a worker woken for it: us, ms on a busy machine)
-            _diffuse_chunk(u, p, cov, inv_total, coef, gain, box, p_uniform, work, 0)
-            continue
         for ch in numba.prange(chunks):
             _diffuse_chunk(u, p, cov, inv_total, coef, gain, box, p_uniform, work, ch)
+
+
+@_jit
+def _diffuse_serial(u, p, cov, inv_total, coef, gain, n_sub, box, p_uniform, work):
+    """:func:`_diffuse` in one chunk on the calling thread (the same cells, to the bit); compiled without
+    the parallel region, which a single-threaded process then never compiles (seconds)."""
+    for _ in range(n_sub):
+        _save_halos(u, work)
+        _diffuse_chunk(u, p, cov, inv_total, coef, gain, box, p_uniform, work, 0)
 
 
 @_jit
@@ -400,19 +409,24 @@ class FastField:
                         p_uniform)
             self._insulate(1)
             return cov_integral, integral_sq
-        cov_integral += add_footprints(cov, lower, cell, points3, eps2, radius, reach, dt, chunks) * self.cell_volume
+        # one thread: the serial kernels, which enter no parallel region and compile in seconds less
+        if chunks == 1:
+            added = add_footprints_serial(cov, lower, cell, points3, eps2, radius, reach, dt)
+        else:
+            added = add_footprints(cov, lower, cell, points3, eps2, radius, reach, dt, chunks)
+        cov_integral += added * self.cell_volume
         inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
-        source_sum = _source_sum_serial if chunks == 1 else _source_sum  # one thread: no parallel region
+        source_sum, diffuse = (_source_sum_serial, _diffuse_serial) if chunks == 1 else (_source_sum, _diffuse)
         integral_sq = source_sum(p, cov, inv_total, box, p_uniform) * self.cell_volume
         if self.explicit:
             scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
             if self.faces is None:
-                _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, self.n_sub, box, p_uniform, work)
+                diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, self.n_sub, box, p_uniform, work)
             else:  # one substep at a time, each taking back what crossed the walls' faces
                 for substep in range(self.n_sub):
                     if substep:
                         self._gather()
-                    _diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, 1, box, p_uniform, work)
+                    diffuse(u, p, cov, inv_total, self.coef, self.beta_h * scale, 1, box, p_uniform, work)
                     self._insulate(substep + 1 == self.n_sub)
         else:
             _source(p, cov, inv_total, s)
@@ -442,6 +456,7 @@ def kernels_cached() -> bool:
     not, the first field step of the process compiles them (and the rest of the trial's kernels), tens of
     seconds."""
     try:
-        return bool(_diffuse._cache._cache_file._load_index())  # every thread count's explicit step; {}: stale
+        return bool(_diffuse_serial._cache._cache_file._load_index())  # the explicit step any run compiles (the
+        # parallel one calls it for one chunk); {}: stale
     except AttributeError:  # another numba's internals: nothing to say
         return True
