@@ -208,3 +208,25 @@ def test_fast_path_does_not_depend_on_threads(alpha: float) -> None:
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
     np.testing.assert_array_equal(runs[0][2], runs[1][2])
     assert (F.explicit_substeps(grid, alpha, 0.05) == 1) == (alpha == 3e-4)
+
+
+def test_one_thread_never_compiles_the_parallel_kernels(tmp_path) -> None:
+    """A one-thread process steps the field with the serial kernels alone: the parallel twins are not compiled
+    (nor loaded), which spares the first run after installing their compilation; kernels_cached(1) then says so
+    from the serial step's cache."""
+    import subprocess
+    import sys
+
+    probe = ("import numpy as np\n"
+             "from wbloc.hedac import field as F, set_threads, targets\n"
+             "from wbloc.hedac._fast import field as K, stamp as S\n"
+             "from wbloc.hedac.grid import Grid\n"
+             "set_threads(1)\n"
+             "grid = Grid((0.0, 0.0, 0.0), 0.01, (20, 20, 20))\n"
+             "f = F.HeatField(grid, targets.uniform_box(grid, (0.05,) * 3, (0.15,) * 3), alpha=3e-4, beta=1.0,"
+             " sigma=0.015, dt=0.05, backend='numba')\n"
+             "f.step(np.full((40, 3), 0.1))\n"
+             "print(len(K._diffuse.signatures), len(S.add_footprints.signatures), len(K._source_sum.signatures),"
+             " len(K._diffuse_serial.signatures) > 0, K.kernels_cached(1))\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["0", "0", "0", "True", "True"]

@@ -535,3 +535,18 @@ def test_isolation_refines_every_link_that_fits_almost_as_well() -> None:
             right[name] += found.link == link and np.linalg.norm(found.point - states.point[0]) < 0.01
     print(f"{cases} forces: right {right}")
     assert right["wide"] >= 0.97 * cases and right["wide"] > right["narrow"]
+
+
+def test_isolators_on_the_same_candidates_share_their_neighbours_and_the_memo_stays_bounded() -> None:
+    """The builders' isolators of a process share the neighbour lists (computed once), those of other candidates
+    get their own, equal to a fresh computation, and the memo keeps at most NEAR_KEPT of them."""
+    from wbloc.sensing import isolation
+
+    model = Panda()
+    first, second = builders.contact_isolator(model), builders.contact_isolator(Panda())
+    assert first._near is second._near
+    for seed in range(isolation.NEAR_KEPT + 1):
+        other = isolation.ContactIsolator.sampled(model, seed=10 + 2 * seed)
+        assert other._near is not first._near and len(isolation._NEAR) <= isolation.NEAR_KEPT
+    fresh = isolation._neighbours(other.coarse, other.fine, other.refine_near)
+    assert all(np.array_equal(a, b) for a, b in zip(other._near, fresh))

@@ -173,21 +173,24 @@ def _interruptible() -> Iterator[list[int]]:
             signal.signal(s, handler)
 
 
-def _say_if_compiling() -> None:
-    """One line on stderr when the compiled kernels are not cached yet (the first run after installing)."""
+def _say_if_compiling(threads: int = 1) -> bool:
+    """One line on stderr when the compiled kernels for ``threads`` numba threads are not cached yet (the first
+    run after installing, or the first with more threads); whether the rehearsal should compile on a second
+    core beside it (:func:`wbloc.experiments.trial.rehearse`): they are not, and this process has one."""
     from wbloc.hedac import kernels_cached
 
-    if not kernels_cached():
-        print("wbloc: compiling the kernels, once after installing (about a minute on 2 cores; they are cached "
-              "for later runs)", file=sys.stderr, flush=True)
+    if kernels_cached(threads):
+        return False
+    print("wbloc: compiling the kernels, once after installing (about a minute on 2 cores; they are cached "
+          "for later runs)", file=sys.stderr, flush=True)
+    return usable_cores() > 1
 
 
 def cmd_check(args: argparse.Namespace) -> int:
     from wbloc.experiments.trial import rehearse
 
     s = with_settings(read_scenario(args.scenario, args.allow_policy_code).scenario, args.set)
-    _say_if_compiling()
-    left_out = rehearse(s)
+    left_out = rehearse(s, compile_beside=_say_if_compiling())
     try:
         s.refuse_policy_code(POLICY_CODE_FLAG)
     except ScenarioError as exc:
@@ -229,10 +232,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.world.gui and (args.workers > 1 or args.executor != "process"):
         raise ScenarioError("watch one trial at a time (no --workers, no --executor dask)", "--gui / world.gui")
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    _say_if_compiling()
+    beside = _say_if_compiling(args.threads)
     with _interruptible() as received:
         try:
-            rehearse(scenario, threads=args.threads)
+            rehearse(scenario, threads=args.threads, compile_beside=beside)
             records, failed = run_batch(scenario, out, workers=args.workers, resume=args.resume,
                                         progress=not args.quiet, threads=args.threads, executor=args.executor,
                                         scheduler=args.scheduler, scenario_text=text,
@@ -284,11 +287,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         point.scenario.refuse_policy_code(POLICY_CODE_FLAG)
         sweep.check_pairs(point.scenario, pairs, steps)
     out = Path(args.out)
-    _say_if_compiling()
+    beside = _say_if_compiling(args.threads)
     with _interruptible() as received:
         try:
-            for point in points:
-                rehearse(point.scenario, threads=args.threads)
+            for k, point in enumerate(points):
+                rehearse(point.scenario, threads=args.threads, compile_beside=beside and k == 0)
             sweep.claim(out, scenario, params, args.resume)
             failed = sweep.run_points(out, points, workers=args.workers, threads=args.threads,
                                       executor=args.executor, scheduler=args.scheduler, progress=not args.quiet,
@@ -419,7 +422,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _in_range(args.threads, 1, MAX_THREADS, "--threads")
     if args.realtime is not None:
         _in_range(args.realtime, 0.02, MAX_BENCH_SECONDS, "--realtime")
-    _say_if_compiling()
+    _say_if_compiling(args.threads)
     return bench.main(args)
 
 

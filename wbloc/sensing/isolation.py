@@ -124,7 +124,8 @@ def _neighbours(coarse: SurfacePoints, fine: SurfacePoints, radius: float) -> li
 
 
 #: The neighbours of this process's isolators, by the identity of their candidates (the trials' builders
-#: share theirs): a tenth of a second a trial. At most NEAR_KEPT entries, the oldest dropped first.
+#: share theirs, which no one writes to): a tenth of a second a trial. Each entry holds its candidates, so
+#: their ids are not reused while it is kept. At most NEAR_KEPT entries, the oldest dropped first.
 _NEAR: dict[tuple[int, int, float], tuple[SurfacePoints, SurfacePoints, list[np.ndarray]]] = {}
 NEAR_KEPT = 4
 
@@ -132,12 +133,11 @@ NEAR_KEPT = 4
 def _shared_neighbours(coarse: SurfacePoints, fine: SurfacePoints, radius: float) -> list[np.ndarray]:
     """:func:`_neighbours`, computed once per process for the same candidate objects."""
     key = (id(coarse), id(fine), radius)
-    hit = _NEAR.get(key)
-    if hit is None or hit[0] is not coarse or hit[1] is not fine:
+    if key not in _NEAR:
         while len(_NEAR) >= NEAR_KEPT:
             del _NEAR[next(iter(_NEAR))]
-        hit = _NEAR[key] = (coarse, fine, _neighbours(coarse, fine, radius))
-    return hit[2]
+        _NEAR[key] = (coarse, fine, _neighbours(coarse, fine, radius))
+    return _NEAR[key][2]
 
 
 class ContactIsolator:

@@ -37,7 +37,7 @@ def observer_step(q_prev, qd_prev, qd, tau, dt, gain, total, r, gravity, base, o
     n = len(qd)
     zero3, zero = np.zeros(3), np.zeros(n)
     cqg, mdq, dqd = np.empty(n), np.empty(n), np.empty(n)
-    qp, qdp = np.empty(n), np.empty(n)  # arrays whatever the caller passes: chain_torques compiles once (seconds)
+    qp, qdp = np.empty(n), np.empty(n)  # arrays whatever the caller passes: one chain_torques for the observer
     for j in range(n):
         qp[j], qdp[j] = q_prev[j], qd_prev[j]
         dqd[j] = qd[j] - qd_prev[j]

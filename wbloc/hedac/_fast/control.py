@@ -256,7 +256,8 @@ def _consensus(jac_all, layout, wrench, gains, limits, q):
     for b in range(n_bodies):
         rw = math.sqrt(weights[b] / wsum)
         for r in range(rows[b]):
-            for c in range(n):  # a loop, not a broadcast assignment: no shape check to compile (seconds)
+            for c in range(n):  # a loop, not a broadcast assignment: no shape check to compile (seconds); the
+                # Jacobians are (B_all, k, n), n = q.size
                 A[i, c] = rw * jac_all[body_index[b], r, c]
             rhs[i] = rw * scale * wrench[b, twist_cols[r]]
             i += 1

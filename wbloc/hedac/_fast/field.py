@@ -409,14 +409,14 @@ class FastField:
                         p_uniform)
             self._insulate(1)
             return cov_integral, integral_sq
-        # one thread: the serial kernels, which enter no parallel region and compile in seconds less
-        if chunks == 1:
+        if chunks == 1:  # the serial kernels: a one-thread process never compiles the parallel ones (seconds)
             added = add_footprints_serial(cov, lower, cell, points3, eps2, radius, reach, dt)
+            source_sum, diffuse = _source_sum_serial, _diffuse_serial
         else:
             added = add_footprints(cov, lower, cell, points3, eps2, radius, reach, dt, chunks)
+            source_sum, diffuse = _source_sum, _diffuse
         cov_integral += added * self.cell_volume
         inv_total = 1.0 / cov_integral if cov_integral > 0 else 0.0
-        source_sum, diffuse = (_source_sum_serial, _diffuse_serial) if chunks == 1 else (_source_sum, _diffuse)
         integral_sq = source_sum(p, cov, inv_total, box, p_uniform) * self.cell_volume
         if self.explicit:
             scale = 1.0 / integral_sq if integral_sq > 0 else 0.0
@@ -451,12 +451,16 @@ class FastField:
         _source(self.target, self.coverage, 1.0 / cov_integral if cov_integral > 0 else 0.0, self.source)
 
 
-def kernels_cached() -> bool:
-    """Whether the heat field's compiled kernels are in numba's disk cache, for this source and this numba; if
-    not, the first field step of the process compiles them (and the rest of the trial's kernels), tens of
-    seconds."""
+def kernels_cached(threads: int = 1) -> bool:
+    """Whether the heat field's compiled kernels for ``threads`` numba threads are in numba's disk cache, for
+    this source and this numba; if not, the first field step of the process compiles them (and the rest of
+    the trial's kernels), tens of seconds.
+
+    The explicit heat step stands for them: one thread compiles the serial one, more the parallel one (which
+    calls the serial one for a single chunk). An index that is empty or stale reads as not cached.
+    """
+    kernel = _diffuse_serial if threads == 1 else _diffuse
     try:
-        return bool(_diffuse_serial._cache._cache_file._load_index())  # the explicit step any run compiles (the
-        # parallel one calls it for one chunk); {}: stale
+        return bool(kernel._cache._cache_file._load_index())
     except AttributeError:  # another numba's internals: nothing to say
         return True
