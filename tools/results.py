@@ -72,6 +72,8 @@ RUNS: dict[str, Run] = {
     "belief-reach": Run(("run", *_BELIEF, "--set", "belief.probe_speed_m_s=0.2", "--set", "belief.probe_pass_m=0",
                          "--out", "{out}")),
     "table": Run(("run", "scenarios/table.toml", "--out", "{out}")),
+    "table-seed4": Run(("run", "scenarios/table.toml", "--variant", "links5-7-belief", "--trials", "100", "--seed",
+                        "4", "--out", "{out}")),
     "shelf": Run(("run", "scenarios/shelf.toml", "--out", "{out}")),
     "parts": Run(("run", "scenarios/parts.toml", "--out", "{out}"), figures={"parts-scene.png": "scene.png"}),
     "no-stiction": Run(("run", *_OFF, "--set", "sensing.stiction=false", "--out", "{out}")),
@@ -318,20 +320,20 @@ def pose_table(results: Path) -> str:
             f"{first['belief_tolerance_m'] * 1000:g} mm / {first['belief_tolerance_deg']:g} deg | time to localize, "
             "KM median [95 %] | touches | centre error mm (p90) | yaw error deg (p90) | of the localized: coverage at "
             "50 / 80 / 90 / 95 % | wrong [95 %] |", "|" + "---|" * 10]
-    for name in POSE_RUNS:
+    for name, label in POSE_RUNS.items():
         s = _load(results, name)
         for v, e in s["variants"].items():
             if "localized" not in e:
                 continue
             c = _belief_cells(e, s["budget_s"])
-            rows.append(f"| {name} | {v} | {c['first']} | {c['localized']} | {c['to_localize']} | {c['touches']} "
+            rows.append(f"| {label} | {v} | {c['first']} | {c['localized']} | {c['to_localize']} | {c['touches']} "
                         f"| {c['centre']} | {_f(e['angle_error_deg_median'], 1)} ({_f(e['angle_error_deg_p90'], 1)}) "
                         f"| {c['coverage']} | {c['wrong']} |")
     return "\n".join(rows) + "\n\n" + _source(results, *POSE_RUNS)
 
 
-#: The runs of a belief over an object's pose.
-POSE_RUNS = ("table", "shelf", "parts")
+#: The runs of a belief over an object's pose, and how the table names each in its first column.
+POSE_RUNS = {"table": "table", "table-seed4": "table, root seed 4 (100 trials)", "shelf": "shelf", "parts": "parts"}
 
 
 def _share(share: dict) -> str:
