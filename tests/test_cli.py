@@ -13,7 +13,6 @@ import pytest
 
 from conftest import MARKER, fails_with, marker_policy, name_policy
 
-from wbloc import load_scenario
 from wbloc.cli import main
 from wbloc.experiments import SCENARIO_DIR
 
@@ -286,39 +285,6 @@ def test_the_first_run_after_installing_says_it_compiles(tmp_path, capsys, monke
     assert main(["check", "--set", "world.budget_s=1"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("wbloc: compiling the kernels")
-
-
-def test_the_first_run_compiles_beside_its_rehearsal_and_leaves_no_process_behind(capsys, monkeypatch) -> None:
-    """Kernels not cached and a core to spare: the rehearsal starts one process that compiles the physics' and
-    the sensing's kernels beside it (on the belief variant, whose belief's kernels it compiles too), and that
-    process has ended when the command returns; with one core, none is started."""
-    import multiprocessing
-
-    import wbloc.hedac
-    from wbloc import cli
-    from wbloc.experiments import trial
-
-    started = []
-
-    def spy(*args):  # noqa: ANN002, ANN202
-        started.append(real(*args))
-        return started[-1]
-
-    real = trial._start_compiling_physics
-    monkeypatch.setattr(trial, "_start_compiling_physics", spy)
-    monkeypatch.setattr(wbloc.hedac, "kernels_cached", lambda threads=1: False)
-    monkeypatch.setattr(cli, "usable_cores", lambda: 2)
-    assert main(["check", "--set", "world.budget_s=1"]) == 0
-    assert len(started) == 1 and started[0] is not None
-    assert started[0].exitcode is not None and not multiprocessing.active_children()
-    assert trial.physics_variant(load_scenario(SCENARIO_DIR / "localization.toml")) == "links5-7-belief"
-    assert trial.physics_variant(load_scenario(SCENARIO_DIR / "localization.toml"), ("links5-7-belief",
-                                                                                     "ee-belief")) == "links5-7"
-    assert trial.physics_variant(load_scenario(SCENARIO_DIR / "planar_gmm.toml")) is None
-    monkeypatch.setattr(cli, "usable_cores", lambda: 1)
-    assert main(["check", "--set", "world.budget_s=1"]) == 0
-    assert len(started) == 1
-    capsys.readouterr()
 
 
 def test_settings_apply_together_and_a_table_or_a_second_line_is_refused(capsys, tmp_path) -> None:

@@ -173,24 +173,22 @@ def _interruptible() -> Iterator[list[int]]:
             signal.signal(s, handler)
 
 
-def _say_if_compiling(threads: int = 1) -> bool:
+def _say_if_compiling(threads: int = 1) -> None:
     """One line on stderr when the compiled kernels for ``threads`` numba threads are not cached yet (the first
-    run after installing, or the first with more threads); whether the rehearsal should compile on a second
-    core beside it (:func:`wbloc.experiments.trial.rehearse`): they are not, and this process has one."""
+    run after installing, or the first with more threads)."""
     from wbloc.hedac import kernels_cached
 
-    if kernels_cached(threads):
-        return False
-    print("wbloc: compiling the kernels, once after installing (about a minute on 2 cores; they are cached "
-          "for later runs)", file=sys.stderr, flush=True)
-    return usable_cores() > 1
+    if not kernels_cached(threads):
+        print("wbloc: compiling the kernels, once after installing (about a minute on 2 cores; they are cached "
+              "for later runs)", file=sys.stderr, flush=True)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
     from wbloc.experiments.trial import rehearse
 
     s = with_settings(read_scenario(args.scenario, args.allow_policy_code).scenario, args.set)
-    left_out = rehearse(s, compile_beside=_say_if_compiling())
+    _say_if_compiling()
+    left_out = rehearse(s)
     try:
         s.refuse_policy_code(POLICY_CODE_FLAG)
     except ScenarioError as exc:
@@ -232,10 +230,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.world.gui and (args.workers > 1 or args.executor != "process"):
         raise ScenarioError("watch one trial at a time (no --workers, no --executor dask)", "--gui / world.gui")
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    beside = _say_if_compiling(args.threads)
+    _say_if_compiling(args.threads)
     with _interruptible() as received:
         try:
-            rehearse(scenario, threads=args.threads, compile_beside=beside)
+            rehearse(scenario, threads=args.threads)
             records, failed = run_batch(scenario, out, workers=args.workers, resume=args.resume,
                                         progress=not args.quiet, threads=args.threads, executor=args.executor,
                                         scheduler=args.scheduler, scenario_text=text,
@@ -287,11 +285,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         point.scenario.refuse_policy_code(POLICY_CODE_FLAG)
         sweep.check_pairs(point.scenario, pairs, steps)
     out = Path(args.out)
-    beside = _say_if_compiling(args.threads)
+    _say_if_compiling(args.threads)
     with _interruptible() as received:
         try:
-            for k, point in enumerate(points):
-                rehearse(point.scenario, threads=args.threads, compile_beside=beside and k == 0)
+            for point in points:
+                rehearse(point.scenario, threads=args.threads)
             sweep.claim(out, scenario, params, args.resume)
             failed = sweep.run_points(out, points, workers=args.workers, threads=args.threads,
                                       executor=args.executor, scheduler=args.scheduler, progress=not args.quiet,

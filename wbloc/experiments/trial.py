@@ -3,12 +3,10 @@ rehearsal of a scenario's trials before a batch."""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import sys
 import traceback
 from dataclasses import replace
-from multiprocessing.process import BaseProcess
 
 import numpy as np
 
@@ -47,18 +45,12 @@ def run_trial_safely(scenario: Scenario, variant: str, trial: int, snapshot: boo
                            traceback=traceback.format_exc(limit=5))
 
 
-def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1,
-             compile_beside: bool = False) -> tuple[str, ...]:
+def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1) -> tuple[str, ...]:
     """Set up trial 0 of every variant and run its first ``ticks`` ticks, headless, on ``threads`` numba
     threads (those of the trials to come: so it compiles, once, the kernels their workers load from numba's
     cache, and no others); raise a :class:`ScenarioError` naming the field if that fails. Returns the variants
     left out: those whose policy is code the scenario may not import (:meth:`Scenario.code_variants`; nothing
     imported).
-
-    ``compile_beside``: a localization scenario's kernels of the physics, the sensing and the belief compile
-    at the same time in a second process (:func:`_compile_physics`), which ends with the rehearsal; when
-    they are not cached yet (the first run after installing) and a core is free, this one then loads them
-    from numba's cache instead of compiling them after the policy's.
 
     What ``wbloc check`` and ``wbloc run`` do before any trial: a scenario whose
     trials cannot start (no valid start configuration, a ball in the way of
@@ -72,56 +64,13 @@ def rehearse(scenario: Scenario, ticks: int = REHEARSAL_TICKS, threads: int = 1,
     short = replace(scenario, run=replace(run, steps=min(ticks, run.steps)),
                     world=replace(world, budget_s=min(ticks * run.dt, world.budget_s), gui=False))
     left_out = scenario.code_variants()
-    beside = _start_compiling_physics(short, left_out, threads) if compile_beside else None
     before = get_threads()
     set_threads(threads)
     try:
         _rehearse_variants(scenario, short, left_out)
     finally:
         set_threads(before)
-        if beside is not None:
-            beside.join(BESIDE_GRACE_S)  # it is done by now, but for writing its last kernels
-            beside.terminate()
-            beside.join()
     return left_out
-
-
-#: Seconds the rehearsal waits for the process compiling beside it to end, once it is done itself.
-BESIDE_GRACE_S = 5.0
-
-
-def physics_variant(scenario: Scenario, left_out: tuple[str, ...] = ()) -> str | None:
-    """The variant whose trial compiles the most kernels beside the policy's: a localization scenario's first
-    belief variant (else its first) not ``left_out``; None for another kind of scenario."""
-    names = [v.name for v in scenario.variants if v.name not in left_out]
-    if scenario.kind != "localization" or not names:
-        return None
-    return next((v.name for v in scenario.variants if v.name in names and v.target == "belief"), names[0])
-
-
-def _start_compiling_physics(short: Scenario, left_out: tuple[str, ...], threads: int) -> BaseProcess | None:
-    """A process running :func:`_compile_physics` on :func:`physics_variant`, or None if there is none."""
-    variant = physics_variant(short, left_out)
-    if variant is None:
-        return None
-    process = multiprocessing.get_context("spawn").Process(target=_compile_physics, args=(short, variant, threads),
-                                                          daemon=True)
-    process.start()
-    return process
-
-
-def _compile_physics(scenario: Scenario, variant: str, threads: int) -> None:
-    """Trial 0 of ``variant`` held at rest for its first ticks: it compiles (and caches) the kernels of the
-    physics, the sensing, the detector and the belief, and none of the policy's."""
-    try:
-        from wbloc.experiments.localization import LocalizationTrial
-
-        set_threads(threads)
-        with LocalizationTrial(scenario, variant, 0) as trial:
-            for _ in range(scenario.run.steps):
-                trial.search.advance(np.zeros(trial.search.q.size))
-    except BaseException:  # noqa: BLE001 - a warm-up: the rehearsal beside it reports whatever fails
-        return
 
 
 def _rehearse_variants(scenario: Scenario, short: Scenario, left_out: tuple[str, ...]) -> None:

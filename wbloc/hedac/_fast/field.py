@@ -456,11 +456,12 @@ def kernels_cached(threads: int = 1) -> bool:
     this source and this numba; if not, the first field step of the process compiles them (and the rest of
     the trial's kernels), tens of seconds.
 
-    The explicit heat step stands for them: one thread compiles the serial one, more the parallel one (which
-    calls the serial one for a single chunk). An index that is empty or stale reads as not cached.
+    The explicit heat step stands for them: one thread compiles the serial one; more compile the parallel one
+    (which calls the serial one for a single chunk) or, with one substep and many agents, the stamp and the
+    stencil side by side. An index that is empty or stale reads as not cached.
     """
-    kernel = _diffuse_serial if threads == 1 else _diffuse
+    kernels = (_diffuse_serial,) if threads == 1 else (_diffuse, _cover_while_diffusing)
     try:
-        return bool(kernel._cache._cache_file._load_index())
+        return any(bool(k._cache._cache_file._load_index()) for k in kernels)
     except AttributeError:  # another numba's internals: nothing to say
         return True
